@@ -1,0 +1,754 @@
+"""Monte Carlo localization: MCL, KLD sampling and augmented MCL.
+
+Thrun, Burgard & Fox, *Probabilistic Robotics*, ch. 8:
+
+* MCL, Table 8.2 — sample the motion model, weight by the measurement model, resample.
+* Augmented MCL, Table 8.3 — short- and long-term averages ``w_fast``, ``w_slow`` of the measurement
+  likelihood; after resampling each particle is replaced by a random pose in free space with
+  probability ``max(0, 1 - w_fast / w_slow)`` (recovery from a kidnapping or a failed global
+  localization).
+* KLD sampling, Table 8.4 / Fox, IJRR 22(12) 2003 — the number of particles drawn at resampling adapts
+  to the number of histogram bins the belief occupies (:mod:`pfslam.localization.kld`).
+
+and the practice of ROS AMCL (Gerkey's ``amcl`` package, after Fox's implementation): filter updates
+only after the robot has moved ``update_min_d`` or turned ``update_min_a`` (odometry accumulated
+between updates), a subset of beams per scan, resampling on a low effective sample size or every
+``resample_interval`` updates, and the pose estimate taken from the heaviest particle cluster
+(:mod:`pfslam.localization.cluster`).
+
+**Likelihood scale.**  A scan of ``B`` beams gives log-likelihoods that differ between particles by
+hundreds of nats; weights are kept as log-weights and normalized with log-sum-exp.  The averages of
+augmented MCL must not depend on ``B`` (nor under- or overflow), so they average the *per-beam
+geometric-mean likelihood* ``exp(l_i / B)`` of each particle ``i`` (``l_i`` its log-likelihood of the
+scan) under the predicted weights: ``w_avg = sum_i W_i exp(l_i / B)``.  That is the average likelihood
+of one beam, comparable between scans with different numbers of valid beams, and its ratio
+``w_fast / w_slow`` is what Table 8.3 needs.  Optionally (``likelihood_power < 1``) the scan
+likelihood is tempered, ``l_i -> beta l_i``, the usual remedy for beams that are not independent.
+
+**State as data.**  :class:`MCLState` holds the particles, log-weights, averages and counters; the
+filter object only holds the map and the models; ``step`` returns a new state.  The same seed gives
+the same output bit for bit (every random number comes from the ``rng`` passed in).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from pfslam.filters.resampling import get_resampler
+from pfslam.geometry import between, compose, wrap_angle
+from pfslam.types import LaserScan
+
+from .cluster import PoseEstimate, dominant_cluster
+from .kernels import kld_draw_kernel, normalize_kernel
+from .kld import KLDConfig, dense_bin_keys
+from .sampling import MapView, gaussian_poses, uniform_free_poses
+from .sensors import (
+    BeamWeigher,
+    FieldWeigher,
+    GenericWeigher,
+    beam_params_of,
+    field_params_of,
+)
+
+Array = NDArray[np.float64]
+
+__all__ = ["MCL", "MCLResult", "MCLState"]
+
+
+@dataclass(frozen=True, eq=False)
+class MCLState:
+    """The belief of MCL and its bookkeeping (plain arrays; copy, save, compare freely).
+
+    Attributes
+    ----------
+    particles : ndarray, shape (N, 3)
+        Robot poses in the map frame.
+    logw : ndarray, shape (N,)
+        Normalized log-weights.
+    w_slow, w_fast : float
+        Long- and short-term averages of the per-beam measurement likelihood (0 = not yet set).
+    last_odom : ndarray, shape (3,) or None
+        Odometry pose at the previous step (``None`` before the first step).
+    accum : ndarray, shape (3,)
+        Odometry increment accumulated since the last filter update (in the robot frame at that
+        update).
+    est_pose : ndarray, shape (3,)
+        Pose estimated at the last filter update.
+    est_cov : ndarray, shape (3, 3)
+        Its covariance.
+    converged : bool
+        Whether the last estimate was converged.
+    p_inject : float
+        Random-particle probability ``max(0, 1 - w_fast / w_slow)`` at the last update.
+    jump_pending : bool
+        An odometry jump was seen since the last update (the next update diffuses the particles).
+    n_steps, n_updates, n_resamples, n_injected, n_odom_jumps, n_empty_scans, since_resample : int
+        Counters: scans seen, filter updates, resamplings, random particles injected, odometry jumps
+        discarded, updates with no usable beam, updates since the last resampling.
+    """
+
+    particles: Array
+    logw: Array
+    w_slow: float = 0.0
+    w_fast: float = 0.0
+    last_odom: Array | None = None
+    accum: Array = field(default_factory=lambda: np.zeros(3))
+    est_pose: Array = field(default_factory=lambda: np.zeros(3))
+    est_cov: Array = field(default_factory=lambda: np.eye(3))
+    converged: bool = False
+    p_inject: float = 0.0
+    jump_pending: bool = False
+    n_steps: int = 0
+    n_updates: int = 0
+    n_resamples: int = 0
+    n_injected: int = 0
+    n_odom_jumps: int = 0
+    n_empty_scans: int = 0
+    since_resample: int = 0
+
+    def __post_init__(self) -> None:
+        p = self.particles
+        if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] == 0:
+            raise ValueError(f"MCLState: particles must have shape (N, 3) with N >= 1, got {p.shape}")
+        if self.logw.shape != (p.shape[0],):
+            raise ValueError(f"MCLState: logw must have shape ({p.shape[0]},), got {self.logw.shape}")
+
+    @property
+    def n(self) -> int:
+        """Number of particles."""
+        return int(self.particles.shape[0])
+
+    @property
+    def weights(self) -> Array:
+        """Normalized weights ``(N,)``."""
+        w = np.empty(self.n)
+        normalize_kernel(np.ascontiguousarray(self.logw), w)
+        return w
+
+    def ess(self) -> float:
+        """Effective sample size ``1 / sum W^2``."""
+        w = self.weights
+        return float(1.0 / np.dot(w, w))
+
+    def equals(self, other: MCLState) -> bool:
+        """Bitwise equality of every field."""
+        for f in self.__dataclass_fields__:
+            a, b = getattr(self, f), getattr(other, f)
+            if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+                if a is None or b is None or not np.array_equal(a, b):
+                    return False
+            elif a != b:
+                return False
+        return True
+
+
+@dataclass(eq=False)
+class MCLResult:
+    """Output of :meth:`MCL.run`: one pose for every scan of the log.
+
+    Attributes
+    ----------
+    timestamps : ndarray, shape (S,)
+    poses : ndarray, shape (S, 3)
+        Estimated robot poses (chained by odometry from the last update between updates).
+    covs : ndarray, shape (S, 3, 3)
+    converged, updated : ndarray of bool, shape (S,)
+    n_particles : ndarray of int64, shape (S,)
+    weight : ndarray, shape (S,)
+        Weight fraction of the dominant cluster.
+    p_inject : ndarray, shape (S,)
+    state : MCLState
+        The final state.
+    timings : dict
+        Seconds spent per phase (``motion``, ``weighting``, ``estimate``, ``resampling``, ``total``).
+    lines : ndarray of int64, shape (S,)
+        Line numbers of the scans in the source file.
+    """
+
+    timestamps: Array
+    poses: Array
+    covs: Array
+    converged: NDArray[np.bool_]
+    updated: NDArray[np.bool_]
+    n_particles: NDArray[np.int64]
+    weight: Array
+    p_inject: Array
+    state: MCLState
+    timings: dict
+    lines: NDArray[np.int64]
+
+    def convergence_index(self, hold: int = 1) -> int:
+        """First scan index from which the estimate stays converged for ``hold`` updates (-1: never)."""
+        upd = np.flatnonzero(self.updated)
+        conv = self.converged[upd]
+        run = 0
+        for j, c in enumerate(conv):
+            run = run + 1 if c else 0
+            if run >= hold:
+                return int(upd[j - hold + 1])
+        return -1
+
+
+class MCL:
+    """Monte Carlo localization on an occupancy grid (Thrun et al., Tables 8.2-8.4).
+
+    Parameters
+    ----------
+    grid : pfslam.maps.OccupancyGrid or MapView
+        The map (``free_mask()``, ``occupied_mask()``, ``distance_field()``, ``resolution``, ``origin``).
+    motion_model
+        Odometry motion model: ``pfslam.models.OdometryMotionModel`` (a numba kernel) or any object
+        with ``sample(poses (N, 3), u=(prev_odom (3,), cur_odom (3,)), rng) -> (N, 3)``; it is called
+        with the odometry accumulated since the last update, ``u = (0, increment)``.
+    sensor_model
+        ``pfslam.models.LikelihoodFieldModel`` / ``BeamModel`` (fused kernels), a
+        :class:`~pfslam.localization.sensors.FieldParams` / ``BeamParams``, or any object with
+        ``log_likelihood(grid, laser_poses (N, 3), z (B,), angles (B,)) -> (N,)``.
+    n_particles : int
+        Number of particles without KLD sampling (and the initial number with it when not given).
+    kld : KLDConfig or None
+        Adapt the number of particles at each resampling (Fox 2003).
+    laser_offset : array_like (3,) or None
+        Laser pose in the robot frame; ``None`` uses each scan's ``laser_offset``.
+    update_min_d, update_min_a : float
+        Run a filter update only once the accumulated odometry has moved ``update_min_d`` metres or
+        turned ``update_min_a`` radians (0, 0: every scan).
+    max_beams : int or None
+        Use this many beams, evenly spaced over the scan (``None``: all; ignored if ``beam_step``).
+    beam_step : int or None
+        Use every ``beam_step``-th beam.
+    min_range : float
+        Readings below this are invalid and dropped.
+    likelihood_power : float
+        Exponent ``beta`` in ``(0, 1]`` applied to the scan log-likelihood.
+    resampler : str or callable
+        ``pfslam.filters.resampling`` name (``"systematic"`` ...) or ``(W, M, rng) -> idx``.
+    resample_ess : float
+        Resample when ``ESS < resample_ess * N`` (0: never on ESS).
+    resample_interval : int
+        Also resample every this many updates (0: only on ESS).
+    alpha_slow, alpha_fast : float
+        Augmented MCL averaging rates (``0 <= alpha_slow < alpha_fast``); ``alpha_fast = 0`` turns
+        random-particle injection off.
+    inject_min : float
+        Inject only when ``1 - w_fast / w_slow`` exceeds this (a dead band against noise).
+    inject_reset : bool
+        After an injection reset ``w_fast = w_slow`` (no repeated bursts from one drop), as AMCL does.
+    inject_region : optional
+        Where random particles go (see :func:`uniform_free_poses`); default all free space.
+    extra_noise : sequence of (fraction, sigma_xy, sigma_theta), optional
+        Extra Gaussian noise added after the motion model to disjoint fractions of the particles at
+        each update: a scale mixture that gives the motion model heavier tails than the Gaussian
+        odometry model (lateral slip in turns, odometry glitches).  E.g. ``[(0.5, 0.05, 0.03), (0.1,
+        0.3, 0.1)]``.
+    odom_jump : float or None
+        An odometry increment between two consecutive scans longer than this [m] is an odometry jump:
+        it is discarded and the next update diffuses the particles by ``jump_noise`` instead.
+    jump_noise : (sigma_xy, sigma_theta)
+        Diffusion after an odometry jump.
+    cluster_xy, cluster_theta : float
+        Cluster grid for the estimate.
+    converged_weight, converged_xy, converged_theta : float
+        Criteria of ``PoseEstimate.converged`` (see :func:`dominant_cluster`).
+    """
+
+    def __init__(
+        self,
+        grid,
+        motion_model,
+        sensor_model,
+        *,
+        n_particles: int = 2000,
+        kld: KLDConfig | None = None,
+        laser_offset: ArrayLike | None = None,
+        update_min_d: float = 0.2,
+        update_min_a: float = math.pi / 6,
+        max_beams: int | None = 60,
+        beam_step: int | None = None,
+        min_range: float = 0.0,
+        likelihood_power: float = 1.0,
+        resampler="systematic",
+        resample_ess: float = 0.5,
+        resample_interval: int = 0,
+        alpha_slow: float = 0.001,
+        alpha_fast: float = 0.1,
+        inject_min: float = 0.0,
+        inject_reset: bool = False,
+        inject_region=None,
+        extra_noise: Iterable[tuple[float, float, float]] | None = None,
+        odom_jump: float | None = 3.0,
+        jump_noise: tuple[float, float] = (0.5, 0.5),
+        cluster_xy: float = 0.5,
+        cluster_theta: float = math.radians(30.0),
+        converged_weight: float = 0.9,
+        converged_xy: float = 0.5,
+        converged_theta: float = math.radians(15.0),
+    ) -> None:
+        self.grid = grid
+        self.view = grid if isinstance(grid, MapView) else MapView.from_grid(grid)
+        if self.view.free_cells.shape[0] == 0:
+            raise ValueError("MCL: the map has no free cell")
+        if n_particles < 1:
+            raise ValueError(f"MCL: n_particles must be >= 1, got {n_particles}")
+        if kld is not None and not isinstance(kld, KLDConfig):
+            raise TypeError(f"MCL: kld must be a KLDConfig or None, got {type(kld).__name__}")
+        if not 0 < likelihood_power <= 1:
+            raise ValueError(f"MCL: likelihood_power must be in (0, 1], got {likelihood_power}")
+        if not (0 <= alpha_slow <= 1 and 0 <= alpha_fast <= 1) or (alpha_fast > 0 and alpha_slow >= alpha_fast):
+            raise ValueError(f"MCL: need 0 <= alpha_slow < alpha_fast <= 1 (or alpha_fast = 0), "
+                             f"got {alpha_slow}, {alpha_fast}")
+        if update_min_d < 0 or update_min_a < 0:
+            raise ValueError("MCL: update_min_d and update_min_a must be >= 0")
+        if max_beams is not None and max_beams < 1:
+            raise ValueError(f"MCL: max_beams must be >= 1 or None, got {max_beams}")
+        if beam_step is not None and beam_step < 1:
+            raise ValueError(f"MCL: beam_step must be >= 1 or None, got {beam_step}")
+        if not 0 <= resample_ess <= 1 or resample_interval < 0:
+            raise ValueError("MCL: resample_ess must be in [0, 1] and resample_interval >= 0")
+        comps = []
+        for c in extra_noise or ():
+            try:
+                f, sxy, sth = (float(v) for v in c)
+            except (TypeError, ValueError):
+                raise ValueError(f"MCL: extra_noise entries must be (fraction, sigma_xy, sigma_theta), got {c!r}") from None
+            if not (0 <= f <= 1 and sxy >= 0 and sth >= 0):
+                raise ValueError(f"MCL: extra_noise entries need fraction in [0, 1], sigmas >= 0, got {c!r}")
+            comps.append((f, sxy, sth))
+        if sum(c[0] for c in comps) > 1 + 1e-12:
+            raise ValueError(f"MCL: extra_noise fractions sum to more than 1: {comps}")
+        self.motion_model = motion_model
+        self.sensor_model = sensor_model
+        self.n_particles = int(n_particles)
+        self.kld = kld
+        self.laser_offset = None if laser_offset is None else self._pose3(laser_offset, "laser_offset")
+        self.update_min_d = float(update_min_d)
+        self.update_min_a = float(update_min_a)
+        self.max_beams = max_beams
+        self.beam_step = beam_step
+        self.min_range = float(min_range)
+        self.likelihood_power = float(likelihood_power)
+        self.resampler_name = resampler if isinstance(resampler, str) else getattr(resampler, "__name__", "custom")
+        self.resampler = get_resampler(resampler)
+        self.resample_ess = float(resample_ess)
+        self.resample_interval = int(resample_interval)
+        self.alpha_slow = float(alpha_slow)
+        self.alpha_fast = float(alpha_fast)
+        self.inject_min = float(inject_min)
+        self.inject_reset = bool(inject_reset)
+        self.inject_region = inject_region
+        self._inject_cells = (
+            self.view.free_cells if inject_region is None
+            else np.flatnonzero(_region(self.view, inject_region).reshape(-1))
+        )
+        self.extra_noise = tuple(comps)
+        self.odom_jump = odom_jump
+        self.jump_noise = (float(jump_noise[0]), float(jump_noise[1]))
+        self.cluster_kw = dict(
+            bin_xy=float(cluster_xy), bin_theta=float(cluster_theta), converged_weight=float(converged_weight),
+            converged_xy=float(converged_xy), converged_theta=float(converged_theta),
+        )
+        # back ends
+        if not hasattr(motion_model, "sample"):
+            raise TypeError(f"motion model {type(motion_model).__name__} has no sample(poses, u, rng)")
+        fp = field_params_of(sensor_model)
+        bp = beam_params_of(sensor_model) if fp is None else None
+        if fp is not None:
+            self.weigher = FieldWeigher(self.view, fp)
+        elif bp is not None:
+            self.weigher = BeamWeigher(self.view, bp)
+        else:
+            self.weigher = GenericWeigher(grid, sensor_model)
+
+    # ------------------------------------------------------------------------------- helpers
+
+    @staticmethod
+    def _pose3(p: ArrayLike, name: str) -> Array:
+        a = np.asarray(p, dtype=np.float64).reshape(-1)
+        if a.shape != (3,) or not np.isfinite(a).all():
+            raise ValueError(f"{name}: expected 3 finite numbers (x, y, theta), got {p!r}")
+        return a
+
+    @property
+    def backend(self) -> str:
+        """``"<motion>+<sensor>"`` with ``fused`` for the numba kernels."""
+        return f"{type(self.motion_model).__name__}+{self.weigher.kind}"
+
+    def select_beams(self, scan: LaserScan) -> tuple[Array, Array, float]:
+        """Cleaned and subsampled beams of a scan: ``ranges (b,), angles (b,), max_range``.
+
+        NaN, +-inf and negative readings become max-range readings (``docs/design.md``); readings
+        below ``min_range`` are dropped; ``max_beams`` evenly spaced beams (or every ``beam_step``-th)
+        are kept; the sensor model then drops what it does not use (the likelihood field skips
+        max-range readings).
+        """
+        r = np.asarray(scan.ranges, dtype=np.float64)
+        a = np.asarray(scan.angles, dtype=np.float64)
+        zmax = float(scan.max_range)
+        if not zmax > 0 or not math.isfinite(zmax):
+            raise ValueError(f"scan at line {scan.line}: max_range must be a positive number, got {scan.max_range!r}")
+        b = r.shape[0]
+        if self.beam_step is not None:
+            idx = np.arange(0, b, self.beam_step)
+        elif self.max_beams is not None and b > self.max_beams:
+            idx = np.unique(np.round(np.linspace(0, b - 1, self.max_beams)).astype(np.int64))
+        else:
+            idx = np.arange(b)
+        r = r[idx]
+        a = a[idx]
+        bad = ~np.isfinite(r) | (r < 0)
+        if bad.any():
+            r = np.where(bad, zmax, r)
+        keep = (r >= self.min_range) & np.isfinite(a)
+        r, a = self.weigher.beams(r[keep], a[keep], zmax)
+        return np.ascontiguousarray(r), np.ascontiguousarray(a), zmax
+
+    def loglik(self, particles: ArrayLike, scan: LaserScan, laser_offset: ArrayLike | None = None) -> Array:
+        """Log-likelihood ``(N,)`` of the (cleaned, subsampled) scan for robot poses ``(N, 3)``."""
+        p = np.ascontiguousarray(particles, dtype=np.float64)
+        if p.ndim != 2 or p.shape[1] != 3:
+            raise ValueError(f"loglik: particles must have shape (N, 3), got {p.shape}")
+        off = self._offset(scan) if laser_offset is None else self._pose3(laser_offset, "laser_offset")
+        r, a, zmax = self.select_beams(scan)
+        if r.shape[0] == 0:
+            return np.zeros(p.shape[0])
+        return self.weigher.loglik(p, off, r, a, zmax)
+
+    def _offset(self, scan: LaserScan) -> Array:
+        if self.laser_offset is not None:
+            return self.laser_offset
+        return np.ascontiguousarray(np.asarray(scan.laser_offset, dtype=np.float64))
+
+    def move(self, particles: Array, rel: Array, rng: np.random.Generator) -> Array:
+        """Sample the motion model for the odometry increment ``rel (3,)``: ``(N, 3) -> (N, 3)``."""
+        out = np.asarray(self.motion_model.sample(particles, (np.zeros(3), rel), rng), dtype=np.float64)
+        if out.shape != particles.shape:
+            raise ValueError(f"motion model returned shape {out.shape}, expected {particles.shape}")
+        out = np.array(out, dtype=np.float64, order="C", copy=True)
+        if self.extra_noise:
+            u = rng.random(out.shape[0])
+            lo = 0.0
+            for f, sxy, sth in self.extra_noise:
+                sel = np.flatnonzero((u >= lo) & (u < lo + f))
+                lo += f
+                if sel.size:
+                    nz = rng.standard_normal((sel.size, 3))
+                    out[sel, 0] += sxy * nz[:, 0]
+                    out[sel, 1] += sxy * nz[:, 1]
+                    out[sel, 2] = wrap_angle(out[sel, 2] + sth * nz[:, 2])
+        return out
+
+    # ------------------------------------------------------------------------------ initial belief
+
+    def init_global(self, rng: np.random.Generator, *, n: int | None = None, region=None) -> MCLState:
+        """Uniform belief over free space (optionally a region): global localization.
+
+        ``n`` defaults to ``kld.n_max`` with KLD sampling, else ``n_particles``.
+        """
+        n = int(n if n is not None else (self.kld.n_max if self.kld is not None else self.n_particles))
+        if n < 1:
+            raise ValueError(f"init_global: n must be >= 1, got {n}")
+        p = uniform_free_poses(self.view, n, rng, region=region)
+        return MCLState(particles=p, logw=np.full(n, -math.log(n)), est_pose=p[0].copy(),
+                        est_cov=np.diag([1e6, 1e6, math.pi ** 2 / 3]))
+
+    def init_pose(self, pose: ArrayLike, cov: ArrayLike, rng: np.random.Generator, *, n: int | None = None) -> MCLState:
+        """Gaussian belief ``N(pose, cov)`` (position tracking).  ``cov`` is ``(3, 3)`` or its diagonal."""
+        mu = self._pose3(pose, "init_pose: pose")
+        n = int(n if n is not None else (self.kld.n_max if self.kld is not None else self.n_particles))
+        if n < 1:
+            raise ValueError(f"init_pose: n must be >= 1, got {n}")
+        p = gaussian_poses(mu, cov, n, rng)
+        c = np.asarray(cov, dtype=np.float64)
+        return MCLState(particles=p, logw=np.full(n, -math.log(n)), est_pose=mu.copy(),
+                        est_cov=np.diag(c) if c.shape == (3,) else c.copy())
+
+    # ----------------------------------------------------------------------------------- filter
+
+    def estimate(self, state: MCLState) -> PoseEstimate:
+        """Dominant-cluster estimate of a state."""
+        est, _ = dominant_cluster(state.particles, state.logw, **self.cluster_kw)
+        return est
+
+    def step(self, state: MCLState, scan: LaserScan, odom_pose: ArrayLike | None = None,
+             rng: np.random.Generator | None = None) -> tuple[MCLState, PoseEstimate]:
+        """One MCL step for one scan.
+
+        Parameters
+        ----------
+        state : MCLState
+        scan : LaserScan
+        odom_pose : array_like, shape (3,), optional
+            Odometry pose at the scan (default ``scan.odom_pose``).
+        rng : numpy.random.Generator
+
+        Returns
+        -------
+        state : MCLState
+            The new state (the input is not modified).
+        estimate : PoseEstimate
+            ``updated`` tells whether a filter update ran; otherwise the pose is the last estimate
+            chained by the odometry accumulated since.  ``extra`` holds the timings of the phases.
+        """
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError("step: rng must be a numpy.random.Generator")
+        if not isinstance(scan, LaserScan):
+            raise TypeError(f"step: scan must be a pfslam.types.LaserScan, got {type(scan).__name__}")
+        odom = self._pose3(scan.odom_pose if odom_pose is None else odom_pose, "step: odom_pose")
+        t0 = time.perf_counter()
+        jump = state.jump_pending
+        n_jumps = state.n_odom_jumps
+        if state.last_odom is None:
+            inc = np.zeros(3)
+        else:
+            inc = between(state.last_odom, odom)
+            if self.odom_jump is not None and math.hypot(inc[0], inc[1]) > self.odom_jump:
+                inc = np.zeros(3)
+                jump = True
+                n_jumps += 1
+        accum = compose(state.accum, inc)
+        first = state.n_updates == 0
+        moved = math.hypot(accum[0], accum[1]) >= self.update_min_d or abs(accum[2]) >= self.update_min_a
+        if not (first or moved or jump):
+            pose = compose(state.est_pose, accum)
+            new = replace(state, last_odom=odom, accum=accum, n_steps=state.n_steps + 1)
+            return new, PoseEstimate(pose=pose, cov=state.est_cov.copy(), weight=1.0, converged=state.converged,
+                                     updated=False, n_particles=state.n, extra={})
+        timings = {}
+        # ---- motion
+        particles = np.ascontiguousarray(state.particles)
+        if not first or np.any(accum != 0):
+            particles = self.move(particles, np.ascontiguousarray(accum), rng)
+        if jump:
+            sxy, sth = self.jump_noise
+            nz = rng.standard_normal(particles.shape)
+            particles = particles + nz * np.array([sxy, sxy, sth])
+            particles[:, 2] = wrap_angle(particles[:, 2])
+        t1 = time.perf_counter()
+        timings["motion"] = t1 - t0
+        # ---- weighting
+        r, a, zmax = self.select_beams(scan)
+        nb = r.shape[0]
+        logw = state.logw
+        w_slow, w_fast = state.w_slow, state.w_fast
+        n_empty = state.n_empty_scans
+        if nb == 0:
+            n_empty += 1
+        else:
+            ll = self.weigher.loglik(particles, self._offset(scan), r, a, zmax)
+            ll = np.where(np.isnan(ll), -np.inf, ll)
+            # per-beam geometric-mean likelihood averaged under the predicted weights
+            wprior = np.empty(state.n)
+            normalize_kernel(np.ascontiguousarray(logw), wprior)
+            pb = ll / nb
+            m = float(pb.max())
+            if math.isfinite(m):
+                w_avg = math.exp(m) * float(wprior @ np.exp(pb - m))
+                if self.alpha_fast > 0:
+                    w_slow = w_avg if w_slow <= 0 else w_slow + self.alpha_slow * (w_avg - w_slow)
+                    w_fast = w_avg if w_fast <= 0 else w_fast + self.alpha_fast * (w_avg - w_fast)
+            logw = logw + self.likelihood_power * ll
+            if not np.isfinite(logw).any():  # every particle impossible: keep the prediction
+                logw = state.logw
+        w = np.empty(state.n)
+        lse = normalize_kernel(np.ascontiguousarray(logw), w)
+        logw = logw - lse if math.isfinite(lse) else np.full(state.n, -math.log(state.n))
+        t2 = time.perf_counter()
+        timings["weighting"] = t2 - t1
+        # ---- estimate
+        est, _ = dominant_cluster(particles, logw, **self.cluster_kw)
+        t3 = time.perf_counter()
+        timings["estimate"] = t3 - t2
+        # ---- resampling (with random particles, KLD)
+        p_inject = 0.0
+        if self.alpha_fast > 0 and w_slow > 0:
+            p_inject = max(0.0, 1.0 - w_fast / w_slow)
+            if p_inject <= self.inject_min:
+                p_inject = 0.0
+        ess = 1.0 / float(w @ w)
+        since = state.since_resample + 1
+        do_resample = (
+            (self.resample_ess > 0 and ess < self.resample_ess * state.n)
+            or (self.resample_interval > 0 and since >= self.resample_interval)
+            or p_inject > 0
+            or (self.kld is not None and not self.kld.n_min <= state.n <= self.kld.n_max)
+        )
+        n_res = state.n_resamples
+        n_inj = state.n_injected
+        if do_resample:
+            particles, n_new_inj = self._resample(particles, w, p_inject, rng)
+            logw = np.full(particles.shape[0], -math.log(particles.shape[0]))
+            n_res += 1
+            n_inj += n_new_inj
+            since = 0
+            if n_new_inj and self.inject_reset:
+                w_fast = w_slow
+        t4 = time.perf_counter()
+        timings["resampling"] = t4 - t3
+        timings["total"] = t4 - t0
+        new = MCLState(
+            particles=particles,
+            logw=logw,
+            w_slow=w_slow,
+            w_fast=w_fast,
+            last_odom=odom,
+            accum=np.zeros(3),
+            est_pose=est.pose,
+            est_cov=est.cov,
+            converged=est.converged,
+            p_inject=p_inject,
+            jump_pending=False,
+            n_steps=state.n_steps + 1,
+            n_updates=state.n_updates + 1,
+            n_resamples=n_res,
+            n_injected=n_inj,
+            n_odom_jumps=n_jumps,
+            n_empty_scans=n_empty,
+            since_resample=since,
+        )
+        est = replace(est, updated=True, n_particles=state.n,
+                      extra={"timings": timings, "ess": ess, "beams": nb, "p_inject": p_inject,
+                             "resampled": bool(do_resample)})
+        return new, est
+
+    def _resample(self, particles: Array, w: Array, p_inject: float, rng: np.random.Generator) -> tuple[Array, int]:
+        """Resample (KLD or fixed count), replacing draws by random poses with probability ``p_inject``."""
+        view = self.view
+        if self.kld is None:
+            n = self.n_particles
+            n_inj = int(rng.binomial(n, p_inject)) if p_inject > 0 else 0
+            idx = self.resampler(w, n - n_inj, rng)
+            if n_inj == 0:
+                return np.ascontiguousarray(particles[idx]), 0
+            rand = uniform_free_poses(view, n_inj, rng, cells=self._inject_cells)
+            return np.ascontiguousarray(np.concatenate([particles[idx], rand])), n_inj
+        k = self.kld
+        n_max = int(k.n_max)
+        u_pick = rng.random(n_max)
+        if p_inject > 0:
+            u_inj = rng.random(n_max)
+            inj_mask = u_inj < p_inject
+            pool = uniform_free_poses(view, int(inj_mask.sum()), rng, cells=self._inject_cells)
+            (pkeys, poolkeys), nk = dense_bin_keys(particles, pool, bin_xy=k.bin_xy, bin_theta=k.bin_theta)
+            rkeys = np.zeros(n_max, dtype=np.int64)
+            rkeys[inj_mask] = poolkeys
+            pool_pos = np.cumsum(inj_mask) - 1
+        else:
+            u_inj = np.zeros(1)
+            (pkeys,), nk = dense_bin_keys(particles, bin_xy=k.bin_xy, bin_theta=k.bin_theta)
+            rkeys = np.zeros(1, dtype=np.int64)
+        cum = np.cumsum(w)
+        cum[-1] = 1.0
+        choice = np.empty(n_max, dtype=np.int64)
+        m, _ = kld_draw_kernel(cum, pkeys, rkeys, nk, u_pick, u_inj, float(p_inject), int(k.n_min), n_max,
+                               float(k.err), float(k.z), choice)
+        choice = choice[:m]
+        inj = choice < 0
+        n_inj = int(inj.sum())
+        if self.resampler_name == "multinomial":
+            out = np.empty((m, 3))
+            out[~inj] = particles[choice[~inj]]
+            if n_inj:
+                out[inj] = pool[pool_pos[-choice[inj] - 1]]
+            return out, n_inj
+        idx = self.resampler(w, m - n_inj, rng)
+        if n_inj == 0:
+            return np.ascontiguousarray(particles[idx]), 0
+        return np.ascontiguousarray(np.concatenate([particles[idx], pool[pool_pos[-choice[inj] - 1]]])), n_inj
+
+    # ------------------------------------------------------------------------------------- run
+
+    def run(
+        self,
+        records: Iterable,
+        rng: np.random.Generator,
+        *,
+        state: MCLState | None = None,
+        initial_pose: ArrayLike | None = None,
+        initial_cov: ArrayLike = (0.25, 0.25, 0.07),
+        odom: str = "odom",
+        callback: Callable[[int, LaserScan, MCLState, PoseEstimate], object] | None = None,
+        progress=None,
+    ) -> MCLResult:
+        """Localize through a log: one pose for every scan.
+
+        Parameters
+        ----------
+        records : iterable
+            Log records (:class:`pfslam.types.LaserScan`; others are ignored).
+        rng : numpy.random.Generator
+        state : MCLState, optional
+            Initial belief; else ``initial_pose`` (tracking) or, with neither, global localization.
+        initial_pose : array_like (3,), optional
+        initial_cov : array_like (3,) or (3, 3)
+            Covariance (or variances) of the initial belief around ``initial_pose``.
+        odom : {"odom", "laser"}
+            Odometry source: the scan's ``odom_pose`` or its recorded ``laser_pose``.
+        callback : callable, optional
+            ``callback(i, scan, state, estimate)`` after each scan; returning ``False`` stops the run.
+        progress : optional
+            An object with ``update(n)`` (a tqdm bar).
+
+        Returns
+        -------
+        MCLResult
+            On ``KeyboardInterrupt`` the scans processed so far are returned (``timings["interrupted"]``).
+        """
+        if odom not in ("odom", "laser"):
+            raise ValueError(f"run: odom must be 'odom' or 'laser', got {odom!r}")
+        if state is None:
+            state = self.init_global(rng) if initial_pose is None else self.init_pose(initial_pose, initial_cov, rng)
+        ts, poses, covs, conv, upd, npart, wdom, pinj, lines = ([] for _ in range(9))
+        timings = {"motion": 0.0, "weighting": 0.0, "estimate": 0.0, "resampling": 0.0, "total": 0.0}
+        interrupted = False
+        i = 0
+        try:
+            for rec in records:
+                if not isinstance(rec, LaserScan):
+                    continue
+                op = rec.odom_pose if odom == "odom" else rec.laser_pose
+                state, est = self.step(state, rec, op, rng)
+                for key, v in est.extra.get("timings", {}).items():
+                    timings[key] = timings.get(key, 0.0) + v
+                ts.append(rec.timestamp)
+                poses.append(est.pose)
+                covs.append(est.cov)
+                conv.append(est.converged)
+                upd.append(est.updated)
+                npart.append(est.n_particles)
+                wdom.append(est.weight)
+                pinj.append(est.extra.get("p_inject", 0.0))
+                lines.append(rec.line)
+                if progress is not None:
+                    progress.update(1)
+                if callback is not None and callback(i, rec, state, est) is False:
+                    break
+                i += 1
+        except KeyboardInterrupt:
+            interrupted = True
+        timings["interrupted"] = interrupted
+        timings["updates"] = int(np.sum(upd)) if upd else 0
+        return MCLResult(
+            timestamps=np.asarray(ts, dtype=np.float64),
+            poses=np.asarray(poses, dtype=np.float64).reshape(-1, 3),
+            covs=np.asarray(covs, dtype=np.float64).reshape(-1, 3, 3),
+            converged=np.asarray(conv, dtype=bool),
+            updated=np.asarray(upd, dtype=bool),
+            n_particles=np.asarray(npart, dtype=np.int64),
+            weight=np.asarray(wdom, dtype=np.float64),
+            p_inject=np.asarray(pinj, dtype=np.float64),
+            state=state,
+            timings=timings,
+            lines=np.asarray(lines, dtype=np.int64),
+        )
+
+
+def _region(view: MapView, region):
+    from .sampling import _region_mask
+
+    return _region_mask(view, region)

@@ -1,0 +1,227 @@
+"""Measurement and motion back ends of :class:`pfslam.localization.MCL`.
+
+MCL is generic over its sensor model: any object with ``log_likelihood(grid, poses (N, 3), z (B,),
+angles (B,)) -> (N,)`` (poses of the laser in the map frame) can be used.  For the two standard laser
+models the work is instead done by fused numba kernels (:mod:`pfslam.localization.kernels`) that
+compute the same quantities without Python overhead:
+
+* likelihood field (Thrun, Burgard & Fox, *Probabilistic Robotics*, sec. 6.4, Table 6.3): per beam
+  ``log(z_hit N(d; 0, sigma_hit^2) + z_rand / z_max)`` with ``d`` the distance from the end point to
+  the nearest obstacle; tabulated per cell once per map and read with bilinear interpolation;
+  max-range readings are skipped (as in Table 6.3); end points off the map get ``log(z_rand/z_max)``.
+* beam model (sec. 6.3, Table 6.1): mixture of hit, short, max and random components with the expected
+  range found by ray marching on the distance field.
+
+The parameters of the fused path are read from the model objects of :mod:`pfslam.models` (their
+attribute names are listed in :func:`field_params_of` / :func:`beam_params_of`); :class:`FieldParams`
+and :class:`BeamParams` can also be passed directly as the sensor model.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pfslam.geometry import compose
+
+from .kernels import beam_loglik_kernel, field_loglik_kernel
+from .sampling import MapView
+
+Array = NDArray[np.float64]
+
+__all__ = [
+    "BeamParams",
+    "FieldParams",
+    "beam_params_of",
+    "field_params_of",
+]
+
+
+@dataclass(frozen=True)
+class FieldParams:
+    """Likelihood-field parameters (Table 6.3).
+
+    ``sigma_hit`` [m] is the end-point noise; ``z_hit + z_rand`` need not be 1 (only their ratio and
+    scale matter for the weights); ``max_range`` overrides the scan's own maximum range (the ``z_max``
+    of the random component) when given.
+    """
+
+    sigma_hit: float = 0.1
+    z_hit: float = 0.95
+    z_rand: float = 0.05
+    max_range: float | None = None
+
+    def __post_init__(self) -> None:
+        if not self.sigma_hit > 0:
+            raise ValueError(f"FieldParams: sigma_hit must be > 0, got {self.sigma_hit}")
+        if self.z_hit < 0 or self.z_rand < 0 or self.z_hit + self.z_rand <= 0:
+            raise ValueError(f"FieldParams: z_hit, z_rand must be >= 0 and not both 0, got {self.z_hit}, {self.z_rand}")
+        if self.z_rand == 0:
+            raise ValueError("FieldParams: z_rand must be > 0 (else one outlier beam zeroes a particle)")
+
+
+@dataclass(frozen=True)
+class BeamParams:
+    """Beam-model parameters (Table 6.1, eqs. 6.4-6.12)."""
+
+    z_hit: float = 0.8
+    z_short: float = 0.1
+    z_max: float = 0.05
+    z_rand: float = 0.05
+    sigma_hit: float = 0.1
+    lambda_short: float = 0.1
+    normalize: bool = True
+    max_range: float | None = None
+
+    def __post_init__(self) -> None:
+        if not self.sigma_hit > 0 or not self.lambda_short > 0:
+            raise ValueError("BeamParams: sigma_hit and lambda_short must be > 0")
+        ws = (self.z_hit, self.z_short, self.z_max, self.z_rand)
+        if min(ws) < 0 or sum(ws) <= 0:
+            raise ValueError(f"BeamParams: mixture weights must be >= 0 and not all 0, got {ws}")
+        if self.z_rand <= 0:
+            raise ValueError("BeamParams: z_rand must be > 0")
+
+    def as_array(self) -> Array:
+        return np.array([self.z_hit, self.z_short, self.z_max, self.z_rand, self.sigma_hit, self.lambda_short])
+
+
+def _first_attr(obj, names, default=None):
+    for n in names:
+        if hasattr(obj, n):
+            v = getattr(obj, n)
+            if v is not None and not callable(v):
+                return v
+    return default
+
+
+def field_params_of(model) -> FieldParams | None:
+    """Fused-kernel parameters of a likelihood-field model, or ``None`` if it is not one.
+
+    Recognized: :class:`FieldParams`; any object whose class name contains ``LikelihoodField`` with a
+    ``sigma_hit``/``sigma`` attribute (and optionally ``z_hit``, ``z_rand``, ``max_range``).
+    """
+    if isinstance(model, FieldParams):
+        return model
+    if "LikelihoodField" not in type(model).__name__:
+        return None
+    sigma = _first_attr(model, ("sigma_hit", "sigma"))
+    if sigma is None:
+        return None
+    return FieldParams(
+        sigma_hit=float(sigma),
+        z_hit=float(_first_attr(model, ("z_hit",), 0.95)),
+        z_rand=float(_first_attr(model, ("z_rand", "z_random"), 0.05)),
+        max_range=_first_attr(model, ("max_range", "z_max_range")),
+    )
+
+
+def beam_params_of(model) -> BeamParams | None:
+    """Fused-kernel parameters of a beam model, or ``None`` if it is not one.
+
+    Recognized: :class:`BeamParams`; any object whose class name contains ``BeamModel`` with
+    ``z_hit, z_short, z_max, z_rand, sigma_hit, lambda_short`` attributes.
+    """
+    if isinstance(model, BeamParams):
+        return model
+    if "BeamModel" not in type(model).__name__:
+        return None
+    names = ("z_hit", "z_short", "z_max", "z_rand", "sigma_hit", "lambda_short")
+    vals = {}
+    for n in names:
+        v = _first_attr(model, (n, {"sigma_hit": "sigma", "lambda_short": "lambda_"}.get(n, n)))
+        if v is None:
+            return None
+        vals[n] = float(v)
+    return BeamParams(**vals, normalize=bool(_first_attr(model, ("normalize",), True)),
+                      max_range=_first_attr(model, ("max_range",)))
+
+
+# ------------------------------------------------------------------------------------- weighers
+
+
+class FieldWeigher:
+    """Fused likelihood-field weighting against a :class:`MapView` (tables cached per ``z_max``)."""
+
+    kind = "likelihood"
+
+    def __init__(self, view: MapView, params: FieldParams) -> None:
+        self.view = view
+        self.params = params
+        self._tables: dict[float, tuple[NDArray[np.float32], float]] = {}
+
+    def table(self, max_range: float) -> tuple[NDArray[np.float32], float]:
+        """Per-cell log-likelihood table ``(H, W)`` float32 and the off-map value for ``z_max``."""
+        zmax = float(self.params.max_range or max_range)
+        if zmax not in self._tables:
+            p = self.params
+            d = self.view.distance.astype(np.float64)
+            dens = p.z_hit * np.exp(-0.5 * (d / p.sigma_hit) ** 2) / (p.sigma_hit * math.sqrt(2 * math.pi))
+            tab = np.log(dens + p.z_rand / zmax).astype(np.float32)
+            self._tables[zmax] = (np.ascontiguousarray(tab), math.log(p.z_rand / zmax))
+        return self._tables[zmax]
+
+    def beams(self, ranges: Array, angles: Array, max_range: float) -> tuple[Array, Array]:
+        """Beams the model uses: it skips max-range readings."""
+        zmax = float(self.params.max_range or max_range)
+        keep = ranges < min(zmax, max_range)
+        return ranges[keep], angles[keep]
+
+    def loglik(self, particles: Array, offset: Array, ranges: Array, angles: Array, max_range: float) -> Array:
+        tab, outside = self.table(max_range)
+        ex = np.ascontiguousarray(ranges * np.cos(angles))
+        ey = np.ascontiguousarray(ranges * np.sin(angles))
+        out = np.empty(particles.shape[0])
+        v = self.view
+        field_loglik_kernel(particles, offset, ex, ey, tab, v.resolution, float(v.origin[0]), float(v.origin[1]),
+                            outside, out)
+        return out
+
+
+class BeamWeigher:
+    """Fused beam-model weighting (ray marching on the distance field of a :class:`MapView`)."""
+
+    kind = "beam"
+
+    def __init__(self, view: MapView, params: BeamParams) -> None:
+        self.view = view
+        self.params = params
+        self._p = params.as_array()
+
+    def beams(self, ranges: Array, angles: Array, max_range: float) -> tuple[Array, Array]:
+        zmax = float(self.params.max_range or max_range)
+        return np.minimum(ranges, zmax), angles
+
+    def loglik(self, particles: Array, offset: Array, ranges: Array, angles: Array, max_range: float) -> Array:
+        zmax = float(self.params.max_range or max_range)
+        v = self.view
+        out = np.empty(particles.shape[0])
+        beam_loglik_kernel(particles, offset, np.ascontiguousarray(ranges), np.ascontiguousarray(angles),
+                           v.dcell, v.resolution, float(v.origin[0]), float(v.origin[1]), zmax,
+                           self._p, bool(self.params.normalize), out)
+        return out
+
+
+class GenericWeigher:
+    """Any sensor model with ``log_likelihood(grid, laser_poses (N, 3), z (B,), angles (B,)) -> (N,)``."""
+
+    kind = "generic"
+
+    def __init__(self, grid, model) -> None:
+        if not hasattr(model, "log_likelihood"):
+            raise TypeError(f"sensor model {type(model).__name__} has no log_likelihood(grid, poses, z, angles)")
+        self.grid = grid
+        self.model = model
+
+    def beams(self, ranges: Array, angles: Array, max_range: float) -> tuple[Array, Array]:
+        return ranges, angles
+
+    def loglik(self, particles: Array, offset: Array, ranges: Array, angles: Array, max_range: float) -> Array:
+        laser = compose(particles, offset)
+        ll = np.asarray(self.model.log_likelihood(self.grid, laser, ranges, angles), dtype=np.float64)
+        if ll.shape != (particles.shape[0],):
+            raise ValueError(f"sensor model returned shape {ll.shape}, expected ({particles.shape[0]},)")
+        return np.where(np.isnan(ll), -np.inf, ll)

@@ -1,0 +1,634 @@
+"""Probabilistic motion models: odometry and velocity.
+
+Implements Thrun, Burgard & Fox, *Probabilistic Robotics* (2005), chapter 5:
+
+* :class:`OdometryMotionModel` -- sec. 5.4, Tables 5.5 (density) and 5.6 (sampling).
+* :class:`VelocityMotionModel` -- sec. 5.3, Tables 5.1 (density) and 5.3 (sampling).
+
+Both models say how to *sample* a new pose for every particle and how to *score* a new pose
+given an old one.  Poses are float64 arrays ``(..., 3)`` = ``(x, y, theta)`` (``docs/design.md``).
+
+Densities are over pose space
+-----------------------------
+``log_prob(new, old, u)`` is the log of the density of ``new`` given ``old`` with respect to
+``dx dy dtheta`` -- the density of exactly the distribution that ``sample`` draws from, so it
+integrates to one over pose space.  The book's Tables 5.1 and 5.5 return the product of the three
+Gaussian densities of the *noise variables*; that product is a density over the noise variables,
+not over poses.  The two differ by the Jacobian of the map noise -> pose, which is included here
+(``|trans|`` for the odometry model, ``dt^3 |chord| |sinc(w dt / 2)| / 2`` for the velocity model),
+and by the sum over all noise values that lead to the same pose (driving forwards with heading
+``h`` and backwards with heading ``h + pi`` end in the same place).  Where a Jacobian vanishes
+(the new position equals the old one) the exact density is infinite; the Jacobian is floored at
+``1e-9`` m there so that ``log_prob`` stays finite.  Angles are wrapped: each Gaussian over an
+angle is evaluated at the nearest ``2 pi`` image only, which is exact up to terms of order
+``exp(-2 pi^2 / var)``.
+
+Variances use the *measured* control
+------------------------------------
+The book's Table 5.5 evaluates the variances at the hypothesised increments while Table 5.6
+samples with variances at the measured ones, so the two tables do not describe the same
+distribution.  Here both use the variances of the measured control (the odometry increment or the
+commanded ``(v, w)``), so that ``log_prob`` is the exact density of ``sample``.  Each variance has
+``min_var`` added, so pure rotations and standstill give proper, finite densities.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import KW_ONLY, dataclass
+from typing import Any
+
+import numpy as np
+from numba import njit
+from numpy.typing import ArrayLike, NDArray
+
+from pfslam.geometry import between, wrap_angle
+from pfslam.types import Odometry, VelocityCommand
+
+Array = NDArray[np.float64]
+
+__all__ = [
+    "OdometryMotionModel",
+    "VelocityMotionModel",
+    "compose_increment",
+    "decompose",
+]
+
+_TWO_PI = 2.0 * math.pi
+_LOG_2PI = math.log(2.0 * math.pi)
+_JAC_FLOOR = 1e-9  # metres; floor of the Jacobian's length factor (see module docstring)
+
+
+# --------------------------------------------------------------------------------------------
+# helpers
+
+
+def _as_poses(p: ArrayLike, name: str) -> Array:
+    a = np.asarray(p, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise ValueError(f"{name}: expected poses of shape (N, 3), got shape {a.shape}")
+    return a
+
+
+def _as_pose_array(p: ArrayLike, name: str) -> Array:
+    a = np.asarray(p, dtype=np.float64)
+    if a.ndim == 0 or a.shape[-1] != 3:
+        raise ValueError(f"{name}: expected poses of shape (..., 3), got shape {a.shape}")
+    return a
+
+
+def _pose_of(p: Any, name: str) -> Array:
+    if isinstance(p, Odometry):
+        p = p.pose
+    a = np.asarray(p, dtype=np.float64)
+    if a.shape != (3,):
+        raise ValueError(f"{name}: expected a pose of shape (3,), got shape {a.shape}")
+    return a
+
+
+def _odometry_increment(u: Any) -> Array:
+    """The relative motion ``(3,)`` (in the frame of the previous odometry pose) of a control."""
+    if isinstance(u, tuple | list) and len(u) == 2:
+        prev = _pose_of(u[0], "u[0] (previous odometry pose)")
+        cur = _pose_of(u[1], "u[1] (current odometry pose)")
+        return between(prev, cur)
+    a = np.asarray(u, dtype=np.float64)
+    if a.shape == (2, 3):
+        return between(a[0], a[1])
+    if a.shape == (3,):
+        return np.array([a[0], a[1], wrap_angle(a[2])])
+    raise ValueError(
+        "u: expected a pair of odometry poses (prev (3,), cur (3,)), an array (2, 3) or a relative "
+        f"increment (3,), got shape {a.shape}"
+    )
+
+
+def _decompose_delta(delta: Array, trans_eps: float) -> Array:
+    dx = delta[..., 0]
+    dy = delta[..., 1]
+    trans = np.hypot(dx, dy)
+    rot1 = np.arctan2(dy, dx)
+    back = np.abs(rot1) > 0.5 * np.pi
+    rot1 = np.where(back, wrap_angle(rot1 + np.pi), rot1)
+    trans = np.where(back, -trans, trans)
+    small = np.abs(trans) < trans_eps
+    rot1 = np.where(small, 0.0, rot1)
+    trans = np.where(small, dx, trans)
+    rot2 = wrap_angle(delta[..., 2] - rot1)
+    return np.stack([rot1, trans, rot2], axis=-1)
+
+
+def decompose(prev: ArrayLike, cur: ArrayLike, *, trans_eps: float = 1e-3) -> Array:
+    """Split the motion from ``prev`` to ``cur`` into ``(rot1, trans, rot2)`` (sec. 5.4.1).
+
+    The robot first turns by ``rot1``, then drives ``trans`` along its new heading, then turns by
+    ``rot2``.  Two conventions keep the rotations small:
+
+    * **Backward motion.**  When the displacement points behind the robot (``|atan2| > pi/2``),
+      ``rot1`` is taken relative to the *reversed* heading and ``trans`` is negative, so driving
+      backwards 1 m gives ``(0, -1, 0)`` rather than ``(pi, 1, -pi)``.  Hence
+      ``rot1`` is always in ``[-pi/2, pi/2]``.
+    * **Pure rotation.**  When ``|trans| < trans_eps`` the direction of the displacement is
+      meaningless (``atan2`` of two round-off errors), so ``rot1 = 0``, ``trans`` is the signed
+      displacement along the initial heading and ``rot2`` the whole rotation.  The lateral part of
+      such a displacement (less than ``trans_eps``) is dropped.
+
+    Parameters
+    ----------
+    prev, cur : array_like, shape (..., 3)
+        Poses (e.g. two consecutive odometry readings); leading axes broadcast.
+    trans_eps : float, optional
+        Translation (metres) below which the motion counts as a pure rotation.
+
+    Returns
+    -------
+    ndarray, shape (..., 3)
+        ``(rot1 [rad], trans [m], rot2 [rad])``.  ``compose_increment(prev, d)`` gives back
+        ``cur`` (exactly, except for the dropped lateral part below ``trans_eps``).
+    """
+    if not trans_eps >= 0.0:
+        raise ValueError(f"trans_eps must be >= 0, got {trans_eps}")
+    return _decompose_delta(between(prev, cur), float(trans_eps))
+
+
+def compose_increment(poses: ArrayLike, d: ArrayLike) -> Array:
+    """Apply a decomposed motion ``(rot1, trans, rot2)`` to poses.
+
+    Parameters
+    ----------
+    poses : array_like, shape (..., 3)
+    d : array_like, shape (..., 3)
+        ``(rot1, trans, rot2)``; leading axes broadcast against those of ``poses``.
+        ``compose_increment(np.zeros(3), d)`` is the relative increment as a pose.
+
+    Returns
+    -------
+    ndarray, shape (broadcast(...), 3)
+        ``(x + trans cos(theta + rot1), y + trans sin(theta + rot1), theta + rot1 + rot2)``.
+    """
+    p = _as_pose_array(poses, "poses")
+    d = np.asarray(d, dtype=np.float64)
+    if d.ndim == 0 or d.shape[-1] != 3:
+        raise ValueError(f"d: expected (rot1, trans, rot2) of shape (..., 3), got shape {d.shape}")
+    h = p[..., 2] + d[..., 0]
+    x = p[..., 0] + d[..., 1] * np.cos(h)
+    y = p[..., 1] + d[..., 1] * np.sin(h)
+    t = wrap_angle(h + d[..., 2])
+    return np.stack(np.broadcast_arrays(x, y, t), axis=-1)
+
+
+def _check_alpha(alpha: Any, n: int, name: str) -> tuple[float, ...]:
+    a = np.asarray(alpha, dtype=np.float64)
+    if a.shape != (n,):
+        raise ValueError(f"{name}: alpha must have {n} entries, got shape {a.shape}")
+    if not np.all(np.isfinite(a)) or np.any(a < 0.0):
+        raise ValueError(f"{name}: alpha must be finite and >= 0, got {tuple(a)}")
+    return tuple(float(v) for v in a)
+
+
+def _log_normal(e: Array, var: Array | float) -> Array:
+    return -0.5 * (_LOG_2PI + np.log(var) + e * e / var)
+
+
+# Sine and cosine for the sampling kernels.  libm's scalar sin/cos dominate the cost of moving
+# 10^6 particles; this version (Cody-Waite reduction by pi/2 in three parts, then the Taylor series
+# to x^17 / x^18 on [-pi/4, pi/4], where their remainders are below 1e-19) needs no table or
+# call, lets LLVM use fused multiply-adds, and is within 2.3e-16 of sin/cos for |x| < 1e5.
+_PIO2_1 = 1.57079632673412561417e00
+_PIO2_2 = 6.07710050630396597660e-11
+_PIO2_3 = 2.02226624871116645580e-21
+_S3, _S5, _S7, _S9, _S11, _S13, _S15, _S17 = ((-1) ** k / math.factorial(2 * k + 1) for k in range(1, 9))
+_C4, _C6, _C8, _C10, _C12, _C14, _C16, _C18 = ((-1) ** k / math.factorial(2 * k) for k in range(2, 10))
+_FASTMATH = {"contract"}  # fused multiply-add only: no reassociation, NaN/inf semantics kept
+
+
+@njit(cache=True, inline="always", fastmath=_FASTMATH)
+def _sincos(x: float) -> tuple[float, float]:  # pragma: no cover - compiled
+    k = math.floor(x * (2.0 / math.pi) + 0.5)
+    r = ((x - k * _PIO2_1) - k * _PIO2_2) - k * _PIO2_3
+    z = r * r
+    s = r + r * z * (
+        _S3 + z * (_S5 + z * (_S7 + z * (_S9 + z * (_S11 + z * (_S13 + z * (_S15 + z * _S17))))))
+    )
+    c = (
+        1.0
+        - 0.5 * z
+        + z * z * (_C4 + z * (_C6 + z * (_C8 + z * (_C10 + z * (_C12 + z * (_C14 + z * (_C16 + z * _C18)))))))
+    )
+    q = int(k) & 3
+    sn = c if q & 1 else s
+    cs = s if q & 1 else c
+    if q & 2:
+        sn = -sn
+    if (q + 1) & 2:
+        cs = -cs
+    return sn, cs
+
+
+@njit(cache=True, inline="always")
+def _wrap(t: float) -> float:  # pragma: no cover - compiled
+    w = t - _TWO_PI * math.floor((t + math.pi) / _TWO_PI)
+    if w >= math.pi:
+        w -= _TWO_PI
+    return w
+
+
+@njit(cache=True, inline="always", fastmath=_FASTMATH)
+def _sinc(a: float) -> float:  # pragma: no cover - compiled
+    if abs(a) < 1e-4:
+        return 1.0 - a * a / 6.0
+    return _sincos(a)[0] / a
+
+
+# --------------------------------------------------------------------------------------------
+# odometry model
+
+
+@njit(cache=True, fastmath=_FASTMATH)
+def _odometry_kernel(poses, d, std, noise, out):  # pragma: no cover - compiled
+    n = poses.shape[0]
+    for i in range(n):
+        r1 = d[0] + std[0] * noise[0, i]
+        t = d[1] + std[1] * noise[1, i]
+        r2 = d[2] + std[2] * noise[2, i]
+        h = poses[i, 2] + r1
+        sn, cs = _sincos(h)
+        out[i, 0] = poses[i, 0] + t * cs
+        out[i, 1] = poses[i, 1] + t * sn
+        out[i, 2] = _wrap(h + r2)
+
+
+@dataclass(frozen=True)
+class OdometryMotionModel:
+    """Odometry motion model, Thrun et al. sec. 5.4 (Tables 5.5, 5.6).
+
+    The odometry increment between two readings is decomposed into ``(rot1, trans, rot2)``
+    (:func:`decompose`, with the backward-motion and pure-rotation conventions described there).
+    The true increment is modelled as the measured one plus independent zero-mean Gaussian noise
+    with **variances**::
+
+        var_rot1  = a1 rot1^2 + a2 trans^2                + min_var
+        var_trans = a3 trans^2 + a4 (rot1^2 + rot2^2)      + min_var
+        var_rot2  = a1 rot2^2 + a2 trans^2                + min_var
+
+    where ``(rot1, trans, rot2)`` is the *measured* decomposition (the book's Table 5.6 form; the
+    same variances are used for sampling and for the density).
+
+    Parameters
+    ----------
+    alpha : sequence of 4 floats
+        ``(a1, a2, a3, a4)``, all ``>= 0``; units ``a1`` rad^2/rad^2, ``a2`` rad^2/m^2,
+        ``a3`` m^2/m^2, ``a4`` m^2/rad^2 (variance coefficients, not standard deviations).
+    min_var : float, keyword-only
+        Variance added to each of the three noise terms (default ``1e-8``).  Must be ``> 0``.
+    trans_eps : float, keyword-only
+        Pure-rotation threshold of :func:`decompose` (metres, default ``1e-3``).
+
+    Notes
+    -----
+    A control ``u`` is a pair of odometry poses ``(prev (3,), cur (3,))`` (arrays or
+    :class:`pfslam.types.Odometry` records), an array ``(2, 3)`` holding that pair, or the relative
+    increment ``between(prev, cur)`` as an array ``(3,)``.
+    """
+
+    alpha: tuple[float, float, float, float]
+    _: KW_ONLY
+    min_var: float = 1e-8
+    trans_eps: float = 1e-3
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "alpha", _check_alpha(self.alpha, 4, "OdometryMotionModel"))
+        if not (np.isfinite(self.min_var) and self.min_var > 0.0):
+            raise ValueError(f"OdometryMotionModel: min_var must be > 0, got {self.min_var}")
+        if not (np.isfinite(self.trans_eps) and self.trans_eps >= 0.0):
+            raise ValueError(f"OdometryMotionModel: trans_eps must be >= 0, got {self.trans_eps}")
+
+    # -- control ------------------------------------------------------------------------------
+
+    def decompose(self, u: Any) -> Array:
+        """``(rot1, trans, rot2)`` ``(3,)`` of a control (see the class notes for ``u``)."""
+        return _decompose_delta(_odometry_increment(u), self.trans_eps)
+
+    def features(self, d: ArrayLike) -> Array:
+        """Derivatives ``(3, 4)`` of the three variances w.r.t. ``alpha`` at decomposition ``d``.
+
+        ``variances(d) = features(d) @ alpha + min_var``.
+        """
+        r1, t, r2 = (float(v) for v in np.asarray(d, dtype=np.float64).reshape(3))
+        return np.array(
+            [
+                [r1 * r1, t * t, 0.0, 0.0],
+                [0.0, 0.0, t * t, r1 * r1 + r2 * r2],
+                [r2 * r2, t * t, 0.0, 0.0],
+            ]
+        )
+
+    def variances(self, u: Any) -> Array:
+        """Noise variances ``(var_rot1, var_trans, var_rot2)`` ``(3,)`` of a control."""
+        return self.features(self.decompose(u)) @ np.asarray(self.alpha) + self.min_var
+
+    # -- sampling -----------------------------------------------------------------------------
+
+    def apply_noise(self, poses: ArrayLike, u: Any, noise: ArrayLike) -> Array:
+        """The deterministic part of :meth:`sample`: move poses with given standard normals.
+
+        Parameters
+        ----------
+        poses : array_like, shape (N, 3)
+        u : control (see class notes)
+        noise : array_like, shape (3, N)
+            Standard normal draws for ``(rot1, trans, rot2)`` of every particle.
+
+        Returns
+        -------
+        ndarray, shape (N, 3)
+        """
+        p = np.ascontiguousarray(_as_poses(poses, "poses"))
+        z = np.ascontiguousarray(noise, dtype=np.float64)
+        if z.shape != (3, p.shape[0]):
+            raise ValueError(f"noise: expected shape (3, {p.shape[0]}), got {z.shape}")
+        d = self.decompose(u)
+        std = np.sqrt(self.features(d) @ np.asarray(self.alpha) + self.min_var)
+        out = np.empty_like(p)
+        _odometry_kernel(p, d, std, z, out)
+        return out
+
+    def sample(self, poses: ArrayLike, u: Any, rng: np.random.Generator) -> Array:
+        """Draw new poses (Table 5.6), one per particle.
+
+        Parameters
+        ----------
+        poses : array_like, shape (N, 3)
+            Particle poses before the motion.
+        u : control
+            Odometry pair or increment (see class notes).
+        rng : numpy.random.Generator
+            Source of the ``(3, N)`` standard normals.
+
+        Returns
+        -------
+        ndarray, shape (N, 3)
+        """
+        n = _as_poses(poses, "poses").shape[0]
+        return self.apply_noise(poses, u, rng.standard_normal((3, n)))
+
+    # -- density ------------------------------------------------------------------------------
+
+    def _terms(self, new: ArrayLike, old: ArrayLike, u: Any):
+        new = _as_pose_array(new, "new")
+        old = _as_pose_array(old, "old")
+        d = self.decompose(u)
+        feat = self.features(d)
+        var = feat @ np.asarray(self.alpha) + self.min_var
+        h = between(old, new)
+        th = np.hypot(h[..., 0], h[..., 1])
+        r1h = np.arctan2(h[..., 1], h[..., 0])
+        r2h = h[..., 2] - r1h
+        # the two noise values that reach ``new``: (r1h, th, r2h) and (r1h + pi, -th, r2h - pi)
+        e_a = (wrap_angle(r1h - d[0]), th - d[1], wrap_angle(r2h - d[2]))
+        e_b = (wrap_angle(r1h + np.pi - d[0]), -th - d[1], wrap_angle(r2h - np.pi - d[2]))
+        log_jac = np.log(np.maximum(th, _JAC_FLOOR))
+        return e_a, e_b, var, feat, log_jac
+
+    def log_prob(self, new: ArrayLike, old: ArrayLike, u: Any) -> Array:
+        """Log density of ``new`` given ``old`` and the control, over pose space (Table 5.5).
+
+        Parameters
+        ----------
+        new, old : array_like, shape (..., 3)
+            Poses after and before the motion; leading axes broadcast (e.g. ``new[:, None]``
+            against ``old[None, :]`` scores all pairs).
+        u : control
+            Odometry pair or increment (see class notes).
+
+        Returns
+        -------
+        ndarray, shape (broadcast(...),)
+            ``log p(new | old, u)`` w.r.t. ``dx dy dtheta``: the log of the Gaussian densities of
+            the noise that turns the measured increment into ``between(old, new)``, summed over
+            the forward and backward decompositions, minus ``log |trans|`` (see module notes).
+        """
+        e_a, e_b, var, _, log_jac = self._terms(new, old, u)
+        ta = sum(_log_normal(e, v) for e, v in zip(e_a, var, strict=True))
+        tb = sum(_log_normal(e, v) for e, v in zip(e_b, var, strict=True))
+        return np.logaddexp(ta, tb) - log_jac
+
+    def grad_log_prob_alpha(self, new: ArrayLike, old: ArrayLike, u: Any) -> Array:
+        """Gradient of :meth:`log_prob` with respect to ``alpha``.
+
+        Parameters
+        ----------
+        new, old : array_like, shape (..., 3)
+        u : control
+
+        Returns
+        -------
+        ndarray, shape (broadcast(...), 4)
+            ``d log p(new | old, u) / d (a1, a2, a3, a4)``.
+        """
+        e_a, e_b, var, feat, _ = self._terms(new, old, u)
+        ta = sum(_log_normal(e, v) for e, v in zip(e_a, var, strict=True))
+        tb = sum(_log_normal(e, v) for e, v in zip(e_b, var, strict=True))
+        lse = np.logaddexp(ta, tb)
+        wa = np.exp(ta - lse)[..., None]
+        wb = np.exp(tb - lse)[..., None]
+
+        def grad(errs):
+            # d/dalpha of sum_k log N(e_k; 0, v_k), v_k = feat_k . alpha + min_var
+            terms = zip(errs, var, feat, strict=True)
+            return sum((0.5 * (e * e / v - 1.0) / v)[..., None] * f for e, v, f in terms)
+
+        return wa * grad(e_a) + wb * grad(e_b)
+
+
+# --------------------------------------------------------------------------------------------
+# velocity model
+
+
+def _velocity_control(u: Any) -> tuple[float, float]:
+    if isinstance(u, VelocityCommand):
+        return float(u.v), float(u.w)
+    a = np.asarray(u, dtype=np.float64)
+    if a.shape != (2,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"u: expected a finite velocity pair (v, w), got {u!r}")
+    return float(a[0]), float(a[1])
+
+
+def _check_dt(dt: float) -> float:
+    dt = float(dt)
+    if not (np.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"dt must be a finite positive duration, got {dt}")
+    return dt
+
+
+@njit(cache=True, fastmath=_FASTMATH)
+def _velocity_kernel(poses, mean, std, dt, noise, out):  # pragma: no cover - compiled
+    n = poses.shape[0]
+    for i in range(n):
+        v = mean[0] + std[0] * noise[0, i]
+        w = mean[1] + std[1] * noise[1, i]
+        g = std[2] * noise[2, i]
+        phi = w * dt
+        chord = v * dt * _sinc(0.5 * phi)
+        sn, cs = _sincos(poses[i, 2] + 0.5 * phi)
+        out[i, 0] = poses[i, 0] + chord * cs
+        out[i, 1] = poses[i, 1] + chord * sn
+        out[i, 2] = _wrap(poses[i, 2] + phi + g * dt)
+
+
+def _np_sinc(a: Array) -> Array:
+    small = np.abs(a) < 1e-4
+    safe = np.where(small, 1.0, a)
+    return np.where(small, 1.0 - a * a / 6.0, np.sin(safe) / safe)
+
+
+@dataclass(frozen=True)
+class VelocityMotionModel:
+    """Velocity motion model, Thrun et al. sec. 5.3 (Tables 5.1, 5.3).
+
+    The robot executes ``(v_hat, w_hat)`` for ``dt`` seconds on a circular arc and then turns by
+    a final rotation ``gamma_hat dt`` (the book's third noise term, which makes the final heading
+    a free variable).  With the commanded ``(v, w)``::
+
+        v_hat     = v + N(0, a1 v^2 + a2 w^2 + min_var)
+        w_hat     = w + N(0, a3 v^2 + a4 w^2 + min_var)
+        gamma_hat =     N(0, a5 v^2 + a6 w^2 + min_var)
+
+    The arc is evaluated through its chord, ``x' = x + v dt sinc(w dt / 2) cos(theta + w dt / 2)``
+    (same for ``y`` with ``sin``), which equals Eq. (5.9) and needs no special case for
+    ``w -> 0`` (straight motion).
+
+    Parameters
+    ----------
+    alpha : sequence of 6 floats
+        ``(a1, ..., a6)``, all ``>= 0``.
+    min_var : float, keyword-only
+        Variance added to each noise term (default ``1e-8``), ``> 0``.
+
+    Notes
+    -----
+    A control ``u`` is ``(v [m/s], w [rad/s])`` or a :class:`pfslam.types.VelocityCommand`.
+    """
+
+    alpha: tuple[float, float, float, float, float, float]
+    _: KW_ONLY
+    min_var: float = 1e-8
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "alpha", _check_alpha(self.alpha, 6, "VelocityMotionModel"))
+        if not (np.isfinite(self.min_var) and self.min_var > 0.0):
+            raise ValueError(f"VelocityMotionModel: min_var must be > 0, got {self.min_var}")
+
+    def variances(self, u: Any) -> Array:
+        """Variances ``(var_v, var_w, var_gamma)`` ``(3,)`` of the three noise terms."""
+        v, w = _velocity_control(u)
+        a = self.alpha
+        return (
+            np.array(
+                [
+                    a[0] * v * v + a[1] * w * w,
+                    a[2] * v * v + a[3] * w * w,
+                    a[4] * v * v + a[5] * w * w,
+                ]
+            )
+            + self.min_var
+        )
+
+    def predict_mean(self, poses: ArrayLike, u: Any, dt: float) -> Array:
+        """Noise-free motion (Eq. 5.9): poses ``(N, 3)`` -> ``(N, 3)``.
+
+        This is the pose reached with the commanded ``(v, w)``; it is the mode of the motion in
+        noise space, not the mean of the sampled poses (the arc is nonlinear in ``w``).
+        """
+        p = _as_poses(poses, "poses")
+        v, w = _velocity_control(u)
+        dt = _check_dt(dt)
+        phi = w * dt
+        chord = v * dt * float(_np_sinc(np.array(0.5 * phi)))
+        psi = p[:, 2] + 0.5 * phi
+        return np.stack(
+            [p[:, 0] + chord * np.cos(psi), p[:, 1] + chord * np.sin(psi), wrap_angle(p[:, 2] + phi)], axis=-1
+        )
+
+    def sample(self, poses: ArrayLike, u: Any, dt: float, rng: np.random.Generator) -> Array:
+        """Draw new poses (Table 5.3), one per particle.
+
+        Parameters
+        ----------
+        poses : array_like, shape (N, 3)
+        u : (v, w) or VelocityCommand
+        dt : float
+            Duration (s), ``> 0``.
+        rng : numpy.random.Generator
+            Source of the ``(3, N)`` standard normals for ``(v, w, gamma)``.
+
+        Returns
+        -------
+        ndarray, shape (N, 3)
+        """
+        p = np.ascontiguousarray(_as_poses(poses, "poses"))
+        v, w = _velocity_control(u)
+        dt = _check_dt(dt)
+        std = np.sqrt(self.variances((v, w)))
+        noise = rng.standard_normal((3, p.shape[0]))
+        out = np.empty_like(p)
+        _velocity_kernel(p, np.array([v, w]), std, dt, noise, out)
+        return out
+
+    def log_prob(self, new: ArrayLike, old: ArrayLike, u: Any, dt: float) -> Array:
+        """Log density of ``new`` given ``old`` over pose space (Table 5.1).
+
+        The book's circle-centre construction finds the arc that starts at ``old``, tangent to its
+        heading, and passes through the new position: its centre ``(x*, y*)``, radius ``r*`` and
+        swept angle ``dtheta`` give ``w_hat = dtheta / dt``, ``v_hat = w_hat r*`` and
+        ``gamma_hat = (theta' - theta) / dt - w_hat``.  The same arc is found here from its chord:
+        if the new position lies at distance ``c`` in direction ``psi`` (relative to the old
+        heading), the swept angle is ``phi = 2 psi`` (mod ``2 pi``), ``w_hat = phi / dt`` and
+        ``v_hat = +-c / (dt sinc(phi / 2))``.  This has no division by zero for straight motion
+        (``w_hat -> 0``, where the circle's centre is at infinity), gives ``v_hat < 0`` for
+        backward arcs (the book's ``v_hat = w_hat r*`` cannot), and sums over the three arcs whose
+        swept angles (``phi + 2 pi k``) lie nearest the commanded ``w dt``.  The product of the
+        three Gaussians is divided by the Jacobian ``dt^3 |c| |sinc(phi / 2)| / 2`` of the map
+        ``(v_hat, w_hat, gamma_hat) -> (x', y', theta')``.
+
+        Parameters
+        ----------
+        new, old : array_like, shape (..., 3)
+            Leading axes broadcast.
+        u : (v, w) or VelocityCommand
+        dt : float
+
+        Returns
+        -------
+        ndarray, shape (broadcast(...),)
+        """
+        new = _as_pose_array(new, "new")
+        old = _as_pose_array(old, "old")
+        v, w = _velocity_control(u)
+        dt = _check_dt(dt)
+        var = self.variances((v, w))
+        h = between(old, new)
+        c = np.hypot(h[..., 0], h[..., 1])
+        psi = np.arctan2(h[..., 1], h[..., 0])
+        phi0 = 2.0 * psi
+        k0 = np.round((w * dt - phi0) / _TWO_PI)
+        log_c = np.log(np.maximum(c, _JAC_FLOOR))
+        terms = []
+        for j in (-1.0, 0.0, 1.0):
+            k = k0 + j
+            phi = phi0 + _TWO_PI * k
+            sign = 1.0 - 2.0 * np.mod(k, 2.0)  # (-1)^k: the chord points along +-(phi / 2)
+            s = _np_sinc(0.5 * phi)
+            ok = np.abs(s) > 1e-300
+            s_safe = np.where(ok, s, 1.0)
+            v_hat = sign * c / (dt * s_safe)
+            w_hat = phi / dt
+            g_hat = wrap_angle(h[..., 2] - phi) / dt
+            t = (
+                _log_normal(v_hat - v, var[0])
+                + _log_normal(w_hat - w, var[1])
+                + _log_normal(g_hat, var[2])
+                - (3.0 * math.log(dt) + log_c + np.log(np.abs(s_safe)) - math.log(2.0))
+            )
+            terms.append(np.where(ok, t, -np.inf))
+        return np.logaddexp(np.logaddexp(terms[0], terms[1]), terms[2])

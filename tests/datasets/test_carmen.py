@@ -1,0 +1,433 @@
+"""CARMEN reader/writer: known answers on hand-written logs, every documented bad-input behaviour,
+round trips, and the real logs (Killian timestamps vs. its relations, streaming memory on fr079)."""
+
+from __future__ import annotations
+
+import gzip
+import math
+import tracemalloc
+import warnings
+
+import numpy as np
+import pytest
+
+from pfslam.datasets.carmen import (
+    DEFAULT_SICK_MAX_RANGE,
+    ReadStats,
+    flaser_angles_resolution,
+    is_gzip,
+    iter_carmen,
+    iter_lines,
+    read_carmen,
+    write_carmen,
+)
+from pfslam.datasets.errors import DataFormatError, DataFormatWarning
+from pfslam.datasets.relations import read_relations
+from pfslam.geometry.se2 import compose
+from pfslam.types import LaserScan, Odometry
+
+
+def flaser(ranges, pose=(1.0, 2.0, 0.5), odom=(1.0, 2.0, 0.5), t=10.0, kind="FLASER") -> str:
+    r = " ".join(str(v) for v in ranges)
+    p = " ".join(str(v) for v in (*pose, *odom))
+    return f"{kind} {len(ranges)} {r} {p} {t} host {t + 0.5}"
+
+
+def odom(x=0.0, y=0.0, th=0.0, t=1.0, tv=0.1, rv=0.2) -> str:
+    return f"ODOM {x} {y} {th} {tv} {rv} 0 {t} host {t}"
+
+
+def robotlaser(ranges, start=-1.0, res=0.01, mr=30.0, lp=(1, 2, 0.3), rp=(0.9, 2, 0.3), t=5.0, rem=()) -> str:
+    r = " ".join(str(v) for v in ranges)
+    e = " ".join(str(v) for v in rem)
+    head = f"ROBOTLASER1 0 {start} {res * len(ranges)} {res} {mr} 0.01 0 {len(ranges)} {r} {len(rem)}"
+    if rem:
+        head += " " + e
+    p = " ".join(str(v) for v in (*lp, *rp))
+    return f"{head} {p} 0 0 0 0 0 {t} host {t}"
+
+
+def write(tmp_path, lines, name="log.clf", gz=False):
+    p = tmp_path / name
+    data = ("\n".join(lines) + "\n").encode()
+    p.write_bytes(gzip.compress(data) if gz else data)
+    return p
+
+
+# ------------------------------------------------------------------------------------ known answers
+
+
+def test_flaser_geometry_poses_and_timestamp(tmp_path):
+    p = write(tmp_path, ["# a comment", "", flaser([1.0] * 180, pose=(1, 2, 0.5), odom=(3, 4, 0.25), t=12.5)])
+    stats = ReadStats()
+    (s,) = list(iter_carmen(p, stats=stats))
+    assert isinstance(s, LaserScan)
+    assert s.timestamp == 12.5  # the IPC timestamp, not the logger's 13.0
+    assert s.line == 3
+    np.testing.assert_allclose(s.laser_pose, [1, 2, 0.5])
+    np.testing.assert_allclose(s.odom_pose, [3, 4, 0.25])
+    # 180 beams: -90 deg, 1 deg apart -> last at +89 deg
+    np.testing.assert_allclose(s.angles[[0, 1, -1]], np.deg2rad([-90, -89, 89]), atol=1e-12)
+    assert s.max_range == DEFAULT_SICK_MAX_RANGE
+    assert not s.angles.flags.writeable
+    assert stats.lines == 3 and stats.comments == 2 and stats.scans == 1
+
+
+@pytest.mark.parametrize(("n", "deg"), [(180, 1.0), (181, 1.0), (360, 0.5), (361, 0.5)])
+def test_flaser_resolution_rule(n, deg):
+    assert flaser_angles_resolution(n) == pytest.approx(math.radians(deg), abs=1e-15)
+
+
+def test_flaser_361_spans_minus_to_plus_90(tmp_path):
+    (s,) = list(iter_carmen(write(tmp_path, [flaser([2.0] * 361)])))
+    np.testing.assert_allclose(s.angles[[0, 180, 360]], np.deg2rad([-90, 0, 90]), atol=1e-12)
+
+
+def test_laser_offset_always_from_the_two_poses(tmp_path):
+    """laser_pose = odom_pose ⊕ laser_offset holds for every record; PARAM offsets stay in params."""
+    lp, op = (1.0, 2.0, 0.5), (0.9, 1.95, 0.5)
+    p = write(tmp_path, [flaser([1.0] * 4, pose=lp, odom=op)])
+    (s,) = list(iter_carmen(p))
+    np.testing.assert_allclose(compose(s.odom_pose, s.laser_offset), s.laser_pose, atol=1e-12)
+    # semi-real logs: both poses equal, PARAM says -0.04 m -> the FLASER pose is the laser pose, offset 0
+    p2 = write(tmp_path, ["PARAM robot_frontlaser_offset -0.04 nohost 0", flaser([1.0] * 4)], name="b.clf")
+    params: dict[str, str] = {}
+    (s2,) = list(iter_carmen(p2, params=params))
+    np.testing.assert_array_equal(s2.laser_offset, [0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(s2.laser_pose, s2.odom_pose)
+    assert params == {"robot_frontlaser_offset": "-0.04"}
+
+
+def test_param_max_range_applies_to_later_scans_and_override(tmp_path):
+    p = write(tmp_path, [flaser([1.0] * 4), "PARAM robot_front_laser_max 80.99 h 0", flaser([1.0] * 4, t=11)])
+    a, b = list(iter_carmen(p))
+    assert a.max_range == DEFAULT_SICK_MAX_RANGE and b.max_range == 80.99
+    a, b = list(iter_carmen(p, max_range=50.0))
+    assert a.max_range == b.max_range == 50.0
+    with pytest.raises(ValueError, match="max_range"):
+        list(iter_carmen(p, max_range=-1.0))
+
+
+def test_robotlaser1_angles_max_range_remissions(tmp_path):
+    line = robotlaser([1.0, 2.0, 3.0], start=-1.0, res=0.01, mr=30.0, rem=(7, 8), t=5.25)
+    (s,) = list(iter_carmen(write(tmp_path, [line])))
+    np.testing.assert_allclose(s.angles, [-1.0, -0.99, -0.98], atol=1e-15)
+    np.testing.assert_array_equal(s.ranges, [1.0, 2.0, 3.0])
+    assert s.max_range == 30.0 and s.timestamp == 5.25
+    np.testing.assert_allclose(s.laser_pose, [1, 2, 0.3])
+    np.testing.assert_allclose(s.odom_pose, [0.9, 2, 0.3])
+    # derived offset = between(robot, laser): (0.1, 0) in the world, rotated by -0.3 into the robot frame
+    np.testing.assert_allclose(s.laser_offset, [0.1 * math.cos(0.3), -0.1 * math.sin(0.3), 0], atol=1e-12)
+
+
+def test_odom_and_rawlaser_take_last_odom_pose(tmp_path):
+    raw = "RAWLASER1 0 -1.5 3.0 0.5 20.0 0.01 0 3 1 2 3 0 7.0 host 7.0"
+    p = write(tmp_path, [raw, odom(1, 2, 0.3, t=6.0, tv=0.5, rv=-0.1), raw])
+    stats = ReadStats()
+    r0, o, r1 = list(iter_carmen(p, stats=stats))
+    assert isinstance(o, Odometry) and o.timestamp == 6.0 and o.tv == 0.5 and o.rv == -0.1
+    np.testing.assert_array_equal(o.pose, [1, 2, 0.3])
+    np.testing.assert_array_equal(r0.odom_pose, [0, 0, 0])
+    np.testing.assert_array_equal(r1.odom_pose, [1, 2, 0.3])
+    np.testing.assert_allclose(r1.angles, [-1.5, -1.0, -0.5])
+    assert stats.scans_without_pose == 1 and stats.odometry == 1 and stats.scans == 2
+
+
+def test_unknown_messages_counted_and_skipped(tmp_path):
+    p = write(tmp_path, ["NEFF 15", "SYNC a b", "NEFF 3", odom()])
+    stats = ReadStats()
+    recs = list(iter_carmen(p, stats=stats))
+    assert len(recs) == 1
+    assert stats.unknown == 3 and stats.unknown_types == {"NEFF": 2, "SYNC": 1}
+
+
+def test_crlf_and_missing_final_newline(tmp_path):
+    p = tmp_path / "crlf.clf"
+    p.write_bytes((odom(t=1) + "\r\n" + odom(t=2)).encode())
+    recs = list(iter_carmen(p))
+    assert [r.timestamp for r in recs] == [1.0, 2.0]
+
+
+def test_gzip_detected_by_magic_not_suffix(tmp_path):
+    lines = [odom(t=1), odom(t=2)]
+    gz_named_plain = write(tmp_path, lines, name="plain.clf.gz", gz=False)
+    plain_named_gz = write(tmp_path, lines, name="packed.clf", gz=True)
+    assert not is_gzip(gz_named_plain) and is_gzip(plain_named_gz)
+    for p in (gz_named_plain, plain_named_gz):
+        assert [r.timestamp for r in iter_carmen(p)] == [1.0, 2.0]
+
+
+# ------------------------------------------------------------------------------------ bad input
+
+
+@pytest.mark.parametrize(
+    ("line", "expected", "found"),
+    [
+        ("FLASER 3 1 2 3 1 2 0.5 1 2", "12 to 14 fields for FLASER with 3 readings", "10 fields"),
+        ("FLASER 3 1.0 abc 3.0 1 2 0.5 1 2 0.5 10 h 10", "a number (range reading 2 of 3)", "abc"),
+        ("FLASER -3 1 2 3", "a non-negative count", "-3"),
+        ("FLASER x 1 2", "an integer count", "x"),
+        ("FLASER 2 1 1 nan 2 0.5 1 2 0.5 10 h 10", "a finite number (laser pose x)", "nan"),
+        ("FLASER 2 1 1 1 2 0.5 1 2 0.5 inf h 10", "a finite number (IPC timestamp)", "inf"),
+        ("ODOM 1 2 3", "8 to 10 fields for ODOM", "4 fields"),
+        ("ODOM 1 2 z 0 0 0 1 h 1", "a number (odometry pose theta)", "z"),
+        ("12.5 3 4", "a CARMEN message name", "12.5"),
+        (
+            "PARAM robot_frontlaser_offset abc h 0",
+            "finite number as the value of PARAM robot_frontlaser_offset",
+            "abc",
+        ),
+        ("PARAM robot_front_laser_max -5 h 0", "positive finite number", "-5"),
+        ("PARAM onlyname", "PARAM name value", "PARAM onlyname"),
+        (robotlaser([1.0, 2.0], mr=0.0), "a positive maximum range", "0.0"),
+        ("ROBOTLASER1 0 -1 3 0.01 30 0.01 0 5 1 2", "at least 15 fields", "11 fields"),
+    ],
+)
+def test_malformed_line_raises_with_file_line_expected_found(tmp_path, line, expected, found):
+    p = write(tmp_path, [odom(t=1), line, odom(t=3)])
+    it = iter_carmen(p)
+    assert isinstance(next(it), Odometry)  # the good line before is yielded first
+    with pytest.raises(DataFormatError) as ei:
+        next(it)
+    e = ei.value
+    assert e.path == str(p) and e.line == 2
+    assert expected in e.expected and e.found == found
+    assert str(e) == f"{p}:2: expected {e.expected}, found {found!r}"
+    assert isinstance(e, ValueError)
+
+
+def test_skip_bad_lines_reads_on_and_counts(tmp_path):
+    p = write(tmp_path, [odom(t=1), "ODOM 1 2", "FLASER 2 1 x 0 0 0 0 0 0 5 h 5", odom(t=4), "%%%"])
+    stats = ReadStats()
+    recs = list(iter_carmen(p, skip_bad_lines=True, stats=stats))
+    assert [r.timestamp for r in recs] == [1.0, 4.0]
+    assert stats.bad_lines == 3 and stats.bad_line_numbers == [2, 3, 5]
+    assert [e.line for e in stats.errors] == [2, 3, 5]
+    assert stats.lines == 5
+
+
+def test_invalid_ranges_replaced_by_max_range_and_counted(tmp_path):
+    p = write(
+        tmp_path,
+        ["PARAM robot_front_laser_max 40 h 0", flaser([1.0, "nan", "inf", -2.0, "-inf", 81.91, 3.0])],
+    )
+    stats = ReadStats()
+    (s,) = list(iter_carmen(p, stats=stats))
+    np.testing.assert_array_equal(s.ranges, [1.0, 40.0, 40.0, 40.0, 40.0, 81.91, 3.0])
+    assert stats.invalid_ranges == 4  # nan, inf, -2, -inf; 81.91 is a valid no-return reading
+    assert stats.max_range_readings == 5  # the four replaced + 81.91 >= 40
+
+
+def test_beam_count_change_allowed_counted_warned_once(tmp_path):
+    p = write(tmp_path, [flaser([1.0] * 180, t=1), flaser([1.0] * 360, t=2), flaser([1.0] * 180, t=3)])
+    stats = ReadStats()
+    with pytest.warns(DataFormatWarning, match="number of beams changes from 180 to 360") as rec:
+        scans = list(iter_carmen(p, stats=stats))
+    assert [s.n_beams for s in scans] == [180, 360, 180]
+    np.testing.assert_allclose(scans[1].angles[-1], math.radians(89.5))
+    assert stats.beam_count_changes == 2
+    assert sum(issubclass(w.category, DataFormatWarning) for w in rec) == 1
+
+
+def test_backward_timestamps_kept_in_order_counted_warned(tmp_path):
+    lines = [
+        flaser([1.0], t=5),
+        odom(t=4),
+        flaser([1.0], t=3),
+        odom(t=4.5),
+        flaser([1.0], t=3),
+        flaser([1.0], t=1),
+    ]
+    p = write(tmp_path, lines)
+    stats = ReadStats()
+    with pytest.warns(DataFormatWarning, match="earlier than the previous scan") as rec:
+        recs = list(iter_carmen(p, stats=stats))
+    assert [r.timestamp for r in recs] == [5, 4, 3, 4.5, 3, 1]  # file order
+    assert stats.backward_scan_timestamps == 2  # 5 -> 3 and 3 -> 1; 3 -> 3 is not backwards
+    assert stats.backward_odometry_timestamps == 0
+    assert sum(issubclass(w.category, DataFormatWarning) for w in rec) == 1
+
+
+def _gz_log(tmp_path, n=3000):
+    lines = [flaser([1.0 + (k % 7) * 0.25] * 90, t=float(k), pose=(k * 0.01, 0.0, 0.0)) for k in range(n)]
+    full = gzip.compress(("\n".join(lines) + "\n").encode(), compresslevel=6)
+    return lines, full
+
+
+@pytest.mark.parametrize("keep", [0.3, 0.7, 0.999])
+def test_truncated_gzip_raises_at_last_good_line_after_yielding(tmp_path, keep):
+    lines, full = _gz_log(tmp_path)
+    p = tmp_path / "cut.clf.gz"
+    p.write_bytes(full[: int(len(full) * keep)])
+    got = []
+    with pytest.raises(DataFormatError) as ei:
+        for r in iter_carmen(p):
+            got.append(r)
+    e = ei.value
+    assert "gzip" in e.expected
+    assert len(got) > 0.8 * keep * len(lines)  # nearly everything decodable came out
+    assert e.line == len(got)  # the error names the last complete line, which was yielded
+    assert [s.timestamp for s in got] == [float(k) for k in range(len(got))]
+
+
+def test_truncated_gzip_trailer_only(tmp_path):
+    lines, full = _gz_log(tmp_path, n=50)
+    p = tmp_path / "cut.clf.gz"
+    p.write_bytes(full[:-8])  # CRC and size missing: all data there, stream not complete
+    got = []
+    with pytest.raises(DataFormatError) as ei:
+        got.extend(iter_carmen(p))
+    assert len(got) == 50 and ei.value.line == 50
+
+
+def test_truncated_gzip_with_skip_bad_lines_ends_the_stream(tmp_path):
+    lines, full = _gz_log(tmp_path)
+    p = tmp_path / "cut.clf.gz"
+    p.write_bytes(full[: len(full) // 2])
+    stats = ReadStats()
+    with pytest.warns(DataFormatWarning, match="stream ends here"):
+        got = list(iter_carmen(p, skip_bad_lines=True, stats=stats))
+    assert stats.truncated and stats.bad_lines == 1 and stats.scans == len(got) > 0
+
+
+def test_corrupt_gzip_is_a_data_format_error(tmp_path):
+    lines, full = _gz_log(tmp_path, n=200)
+    bad = bytearray(full)
+    for i in range(len(bad) // 2, len(bad) // 2 + 40):
+        bad[i] ^= 0x5A
+    p = tmp_path / "bad.clf.gz"
+    p.write_bytes(bytes(bad))
+    with pytest.raises(DataFormatError):
+        list(iter_carmen(p))
+
+
+def test_iter_lines_nonascii_bytes_replaced(tmp_path):
+    p = tmp_path / "x.clf"
+    p.write_bytes(b"# caf\xe9\nODOM 0 0 0 0 0 0 1 h 1\n")
+    assert [t for _, t in iter_lines(p)] == ["# caf\ufffd", "ODOM 0 0 0 0 0 0 1 h 1"]
+    assert len(list(iter_carmen(p))) == 1
+
+
+# ------------------------------------------------------------------------------------ writing
+
+
+@pytest.mark.filterwarnings("ignore::pfslam.datasets.errors.DataFormatWarning")  # 181/360 beams alternate
+@pytest.mark.parametrize("name", ["out.clf", "out.clf.gz"])
+def test_write_read_round_trip(tmp_path, name, rng):
+    records = []
+    off = np.array([0.12, -0.03, 0.05])
+    for k in range(20):
+        n = 181 if k % 2 else 360
+        ang = np.linspace(-np.pi / 2, np.pi / 2, n)
+        op = rng.uniform(-10, 10, 3)
+        op[2] = rng.uniform(-3, 3)
+        ranges = np.round(rng.uniform(0.1, 30.0, n), 4)
+        ranges[:3] = [np.nan, np.inf, 30.0]
+        records.append(Odometry(timestamp=1000.0 + k, pose=np.round(op, 6), tv=0.25, rv=-0.5))
+        records.append(
+            LaserScan(
+                timestamp=1000.5 + k,
+                ranges=ranges,
+                angles=ang,
+                max_range=30.0,
+                laser_pose=compose(op, off),
+                odom_pose=op,
+                laser_offset=off,
+            )
+        )
+    p = tmp_path / name
+    assert write_carmen(p, records, params={"robot_use_laser": "on", "mapper_resolution": 0.025}) == 40
+    assert is_gzip(p) == name.endswith(".gz")
+    log = read_carmen(p)
+    assert log.params == {"robot_use_laser": "on", "mapper_resolution": "0.025"}
+    assert len(log.scans) == 20 and len(log.odometry) == 20
+    for a, b in zip([r for r in records if isinstance(r, LaserScan)], log.scans):
+        want = np.where(np.isfinite(a.ranges), a.ranges, 30.0)
+        np.testing.assert_allclose(b.ranges, want, rtol=0, atol=5e-5)
+        np.testing.assert_allclose(b.angles, a.angles, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(b.laser_pose, a.laser_pose, rtol=0, atol=5e-7)
+        np.testing.assert_allclose(b.odom_pose, a.odom_pose, rtol=0, atol=5e-7)
+        np.testing.assert_allclose(b.laser_offset, off, rtol=0, atol=5e-6)
+        assert b.timestamp == pytest.approx(a.timestamp, abs=5e-7) and b.max_range == 30.0
+    for a, b in zip([r for r in records if isinstance(r, Odometry)], log.odometry):
+        np.testing.assert_allclose(b.pose, a.pose, rtol=0, atol=1e-12)  # already at the printed precision
+        assert (b.tv, b.rv) == (0.25, -0.5)
+    # writing what was read gives the same file (the printed precision is a fixed point)
+    p2 = tmp_path / ("again_" + name)
+    write_carmen(p2, [*log.odometry, *log.scans], params=log.params)
+    log2 = read_carmen(p2)
+    for a, b in zip(log.scans, log2.scans):
+        np.testing.assert_array_equal(a.ranges, b.ranges)
+        np.testing.assert_array_equal(a.laser_pose, b.laser_pose)
+
+
+def test_write_rejects_bad_records(tmp_path):
+    with pytest.raises(ValueError, match="expected LaserScan or Odometry"):
+        write_carmen(tmp_path / "x.clf", [object()])
+    uneven = LaserScan(
+        timestamp=0.0,
+        ranges=np.ones(4),
+        angles=np.array([0.0, 0.1, 0.3, 0.4]),
+        max_range=10.0,
+        laser_pose=np.zeros(3),
+        odom_pose=np.zeros(3),
+    )
+    with pytest.raises(ValueError, match="evenly spaced"):
+        write_carmen(tmp_path / "y.clf", [uneven])
+    with pytest.raises(ValueError, match="must be finite"):
+        write_carmen(tmp_path / "w.clf", [Odometry(timestamp=0.0, pose=np.array([0.0, np.nan, 0.0]))])
+    with pytest.raises(ValueError, match="without whitespace"):
+        write_carmen(tmp_path / "z.clf", [], params={"a b": 1})
+
+
+# ------------------------------------------------------------------------------------ real logs
+
+
+def test_killian_scans_match_the_relations(dataset_path):
+    """README: 3873 ROBOTLASER1 scans, 180 beams from -90 deg 1 deg apart, max 50 m; of the 4677
+    relations 658 have both ends within 1 ms of a scan timestamp."""
+    log = read_carmen(dataset_path("laser/mit-killian/killian.clf.gz"))
+    assert len(log.scans) == 3873 and not log.odometry
+    s = log.scans[0]
+    assert s.n_beams == 180 and s.max_range == 50.0
+    np.testing.assert_allclose(s.angles[[0, -1]], [-1.570796, -1.570796 + 179 * 0.017453], atol=1e-9)
+    assert max(float(x.ranges.max()) for x in log.scans) == pytest.approx(51.16)
+    rel = read_relations(dataset_path("laser/mit-killian/mit-killian.relations"))
+    ts = log.scan_timestamps()
+    assert np.all(np.diff(ts) > 0)
+
+    def matched(q):
+        i = np.clip(np.searchsorted(ts, q), 1, len(ts) - 1)
+        return np.minimum(np.abs(ts[i] - q), np.abs(ts[i - 1] - q)) <= 1e-3
+
+    assert len(rel) == 4677 and int(np.count_nonzero(matched(rel.t1) & matched(rel.t2))) == 658
+
+
+def test_corrected_intel_backward_scan_timestamps(dataset_path):
+    """The corrected Intel log has 4 scans stamped before their predecessor (counted with awk) and an
+    ODOM chain that restarts at each keyframe; NEFF lines are unknown messages."""
+    stats = ReadStats()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DataFormatWarning)
+        n = sum(1 for r in iter_carmen(dataset_path("laser/corrected/intel-corrected.log.gz"), stats=stats))
+    assert n == 910 + 14541
+    assert stats.backward_scan_timestamps == 4 and stats.backward_odometry_timestamps == 1498
+    assert stats.unknown_types == {"NEFF": 910}
+
+
+def test_streaming_fr079_peak_memory_under_5mb(dataset_path):
+    """Iterating the Freiburg 079 semi-real log (4791 x 360-beam scans, ~2 MB gzip) scan by scan keeps
+    the peak traced memory under 5 MB: nothing accumulates."""
+    p = dataset_path("laser/semi-real/freiburg-079.clf.gz")
+    tracemalloc.start()
+    try:
+        tracemalloc.reset_peak()
+        base = tracemalloc.get_traced_memory()[0]
+        n = 0
+        for r in iter_carmen(p):
+            n += isinstance(r, LaserScan)
+        peak = tracemalloc.get_traced_memory()[1] - base
+    finally:
+        tracemalloc.stop()
+    assert n == 4791
+    assert peak < 5e6, f"peak {peak / 1e6:.2f} MB"
