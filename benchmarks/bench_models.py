@@ -54,11 +54,7 @@ def _grid(occ: np.ndarray):
         from pfslam.maps import OccupancyGrid
     except ImportError:
         return None
-    log_odds = np.where(occ, 5.0, -5.0).astype(np.float32)
-    try:
-        return OccupancyGrid(log_odds=log_odds, resolution=RES, origin=np.zeros(2))
-    except TypeError:
-        return OccupancyGrid(log_odds, RES, np.zeros(2))
+    return OccupancyGrid.from_occupancy(occ, RES, np.zeros(2))
 
 
 def run(repeats: int = 7, seed: int = 0) -> dict:
@@ -119,7 +115,7 @@ def run(repeats: int = 7, seed: int = 0) -> dict:
     out["beam_score_2000x60_ms"] = 1e3 * _best_of(lambda: beam.log_likelihood(expected, z), repeats)
     grid = _grid(occ)
     if grid is not None:
-        beam.log_likelihood_grid(grid, p2k, z, angles)
+        beam.log_likelihood_grid(grid, p2k, z, angles)  # also builds the grid's ray-casting index
         out["beam_grid_2000x60_ms"] = 1e3 * _best_of(
             lambda: beam.log_likelihood_grid(grid, p2k, z, angles), max(2, repeats // 2)
         )

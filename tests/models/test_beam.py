@@ -212,3 +212,28 @@ def test_grid_scoring_and_fit_from_map():
     check_recovered(fit, truth, tol_z=0.03, tol_sigma=0.05, tol_lambda=0.3)
     with pytest.raises(ValueError, match="scans"):
         fit_from_map(room, poses, scans[:, :10], angles, 6.0)
+
+
+def test_with_an_occupancy_grid():
+    """Real ray casting: a wall whose near face is at x = 2.0 m; beams along +-x and +y."""
+    from pfslam.maps import OccupancyGrid
+
+    occ = np.zeros((30, 40), dtype=bool)
+    occ[:, 20] = True  # cells [2.0, 2.1) in x
+    grid = OccupancyGrid.from_occupancy(occ, 0.1, (0.0, 0.0))
+    model = dataclasses.replace(M, max_range=5.0)
+    poses = np.array([[0.55, 0.55, 0.0], [1.0, 1.5, np.pi / 4]])
+    angles = np.array([0.0, np.pi, np.pi / 2])
+    # expected ranges: to the wall face (x = 2), to the grid edge (max_range: leaves the grid),
+    # along +y to the grid edge; from the second pose at 45 degrees: sqrt(2) to the face
+    expected = np.array([[1.45, 5.0, 5.0], [np.sqrt(2.0), 5.0, 5.0]])
+    assert np.allclose(grid.cast(poses, angles, 5.0), expected)
+    z = np.array([1.5, 5.0, 0.8])
+    assert np.allclose(model.log_likelihood_grid(grid, poses, z, angles), model.log_likelihood(expected, z))
+    # fit from the map: scans simulated from the model on the grid's own expected ranges
+    rng = np.random.default_rng(6)
+    p = np.column_stack([rng.uniform(0.2, 1.8, 300), rng.uniform(0.2, 2.8, 300), rng.uniform(-1, 1, 300)])
+    a = np.linspace(-np.pi / 2, np.pi / 2, 41)
+    truth = dataclasses.replace(TRUTH, max_range=5.0)
+    scans = truth.sample(grid.cast(p, a, 5.0), rng)
+    check_recovered(fit_from_map(grid, p, scans, a, 5.0), truth, tol_z=0.03, tol_sigma=0.05, tol_lambda=0.3)

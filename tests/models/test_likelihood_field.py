@@ -179,3 +179,18 @@ def test_subsample_beams():
     assert np.array_equal(full_a, a) and np.array_equal(full_r, r[0])
     with pytest.raises(ValueError):
         subsample_beams(r[:, :5], a, 3)
+
+
+def test_with_an_occupancy_grid():
+    """The table of a real grid equals the one of the brute-force distance field; known answer."""
+    from pfslam.maps import OccupancyGrid
+
+    occ, dist = tiny_field()
+    grid = OccupancyGrid.from_occupancy(occ, RES, ORIGIN)
+    field = MODEL.precompute(grid)
+    assert np.allclose(field.log_p, MODEL.precompute(dist, origin=ORIGIN, resolution=RES).log_p, atol=1e-6)
+    assert np.allclose(field.origin, ORIGIN) and field.resolution == RES
+    pose = np.array([[*centre(2, 4), 0.0]])
+    assert MODEL.log_likelihood(grid, pose, [2.0, 1.0], [0.0, np.pi / 2])[0] == pytest.approx(
+        per_beam(0.0) + per_beam(RES * math.hypot(4, 2)), abs=1e-4
+    )

@@ -119,7 +119,7 @@ def test_write_log_round_trips_through_the_readers(tmp_path):
         assert np.allclose(a.laser_pose, b.laser_pose, atol=5.1e-7) and np.allclose(
             a.odom_pose, b.odom_pose, atol=5.1e-7
         )
-        assert np.allclose(a.laser_offset, b.laser_offset, atol=1e-6)
+        assert np.allclose(a.laser_offset, b.laser_offset, atol=3e-6)  # PARAM, or derived from %.6f poses
     odo = [x for x in log.odometry if isinstance(x, Odometry)]
     assert np.allclose([o.pose for o in odo], [o.pose for o in r.odometry], atol=5.1e-7)
     t, poses = read_tum(paths["groundtruth"])

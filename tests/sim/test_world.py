@@ -162,10 +162,34 @@ def test_office_landmarks_and_save_load(tmp_path):
 
 def test_to_grid_matches_rasterization():
     maps = pytest.importorskip("pfslam.maps")
-    if not hasattr(maps, "OccupancyGrid"):
-        pytest.skip("pfslam.maps.OccupancyGrid not written yet")
     world = make_office(0)
     grid = world.to_grid(resolution=0.1)
+    assert isinstance(grid, maps.OccupancyGrid)
     occ, origin = world.rasterize(resolution=0.1)
+    free, _ = world.free_mask(resolution=0.1)
     assert np.array_equal(np.asarray(grid.occupied_mask()), occ)
-    assert np.allclose(grid.origin, origin)
+    assert np.allclose(grid.origin, origin) and grid.resolution == 0.1
+    lo = np.asarray(grid.log_odds)
+    assert np.all(lo[occ] > 0) and np.all(lo[free] < 0)
+    assert np.all(lo[~occ & ~free] == 0)  # outside the building: unknown
+    assert lo[0, 0] == 0 and (~occ & ~free).sum() > 0
+    # a point in a corridor maps to a free cell, one on a wall to an occupied cell
+    ix, iy = grid.world_to_cell(np.array([world.start[:2], world.walls[0, :2] + [0.3, 0.0]])).T
+    assert not occ[iy[0], ix[0]] and occ[iy[1], ix[1]]
+
+
+def test_rasterized_walls_never_let_a_grid_ray_pass_a_wall():
+    # every cell a wall touches is occupied, so a ray cast in the grid stops at or before the
+    # exact wall distance (never after), and mostly within a cell of it
+    raycast = pytest.importorskip("pfslam.maps.raycast")
+    from pfslam.sim.sensors import cast_segments
+
+    world = make_office(1)
+    occ, origin = world.rasterize(resolution=0.05)
+    xy = world.free_space_sampler(clearance=0.3)(np.random.default_rng(0), 40)
+    poses = np.column_stack([xy, np.random.default_rng(1).uniform(-np.pi, np.pi, 40)])
+    angles = np.linspace(-np.pi, np.pi, 180, endpoint=False)
+    exact = np.minimum(cast_segments(poses, angles, world.walls), 30.0)
+    grid = raycast.cast_rays(occ, origin, 0.05, poses, angles, 30.0)
+    assert np.all(grid <= exact + 1e-9)
+    assert np.mean(exact - grid < 2 * 0.05) > 0.9

@@ -19,7 +19,9 @@ def add_common(p, *, out: bool = True, seed: bool = True) -> None:
     if seed:
         p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--quiet", action="store_true", help="no progress bar or messages")
-    p.add_argument("--data", type=Path, default=None, help="data root (default: $PFSLAM_DATA or ../shared/datasets)")
+    p.add_argument(
+        "--data", type=Path, default=None, help="data root (default: $PFSLAM_DATA or ../shared/datasets)"
+    )
 
 
 def prepare_out(path: Path) -> Path:

@@ -11,7 +11,7 @@ import argparse
 import importlib
 import sys
 
-COMMANDS = ["simulate", "map", "demo", "datasets", "eval"]
+COMMANDS = ["simulate", "map", "localize", "slam", "demo", "datasets", "eval"]
 
 
 class InputError(Exception):

@@ -13,11 +13,19 @@ def register(sub) -> None:
     p = sub.add_parser("map", help="occupancy-grid map of a laser log with known poses")
     p.add_argument("log", help="laser log (CARMEN .clf/.log[.gz], DP-SLAM, Mines) or a dataset name")
     add_common(p, seed=False)
-    p.add_argument("--poses", default=None, help="TUM trajectory of robot poses matched to scans by timestamp")
-    p.add_argument("--tol", type=float, default=1e-3, help="timestamp match tolerance in seconds (default 1 ms)")
+    p.add_argument(
+        "--poses", default=None, help="TUM trajectory of robot poses matched to scans by timestamp"
+    )
+    p.add_argument(
+        "--tol", type=float, default=1e-3, help="timestamp match tolerance in seconds (default 1 ms)"
+    )
     p.add_argument("--resolution", type=float, default=0.05, help="cell size in metres (default 0.05)")
-    p.add_argument("--max-insert-range", type=float, default=None, help="cap on ray length folded into the map")
-    p.add_argument("--skip-bad-lines", action="store_true", help="read on past malformed lines, counting them")
+    p.add_argument(
+        "--max-insert-range", type=float, default=None, help="cap on ray length folded into the map"
+    )
+    p.add_argument(
+        "--skip-bad-lines", action="store_true", help="read on past malformed lines, counting them"
+    )
     p.set_defaults(func=run)
 
 
@@ -81,7 +89,11 @@ def run(args) -> int:
         out,
         {
             "inputs": {"log": str(args.log), "poses": args.poses},
-            "parameters": {"resolution": args.resolution, "max_insert_range": args.max_insert_range, "tol": args.tol},
+            "parameters": {
+                "resolution": args.resolution,
+                "max_insert_range": args.max_insert_range,
+                "tol": args.tol,
+            },
             "scans": mapper.stats.scans,
             "inserted": mapper.stats.inserted,
             "unmatched": mapper.stats.unmatched,

@@ -8,13 +8,19 @@ from .common import add_common, prepare_out, write_summary
 
 
 def register(sub) -> None:
-    p = sub.add_parser("simulate", help="simulate a seeded indoor world and write a CARMEN log + ground truth")
+    p = sub.add_parser(
+        "simulate", help="simulate a seeded indoor world and write a CARMEN log + ground truth"
+    )
     add_common(p, seed=True)
-    p.add_argument("--loops", type=int, default=3, help="times the route goes round the corridor loop (default 3)")
+    p.add_argument(
+        "--loops", type=int, default=3, help="times the route goes round the corridor loop (default 3)"
+    )
     p.add_argument("--people", type=int, default=0, help="people walking through the world (not in the map)")
     p.add_argument("--width", type=float, default=40.0, help="world width in metres (default 40)")
     p.add_argument("--height", type=float, default=30.0, help="world height in metres (default 30)")
-    p.add_argument("--landmarks", action="store_true", help="also simulate point landmarks and a range-bearing sensor")
+    p.add_argument(
+        "--landmarks", action="store_true", help="also simulate point landmarks and a range-bearing sensor"
+    )
     p.set_defaults(func=run)
 
 
@@ -24,14 +30,21 @@ def run(args) -> int:
     out = prepare_out(args.out)
     t0 = time.perf_counter()
     world = make_office(args.seed, width=args.width, height=args.height)
-    result = simulate(args.seed, world=world, n_loops=args.loops, people=args.people, landmarks=args.landmarks)
+    result = simulate(
+        args.seed, world=world, n_loops=args.loops, people=args.people, landmarks=args.landmarks
+    )
     t_sim = time.perf_counter() - t0
     paths = write_log(result, out)
     write_summary(
         out,
         {
             "seed": args.seed,
-            "parameters": {"loops": args.loops, "people": args.people, "width": args.width, "height": args.height},
+            "parameters": {
+                "loops": args.loops,
+                "people": args.people,
+                "width": args.width,
+                "height": args.height,
+            },
             "scans": len(result.scans),
             "timings": {"simulate_s": t_sim, "total_s": time.perf_counter() - t0},
             "outputs": {k: str(v) for k, v in (paths.items() if isinstance(paths, dict) else [])},

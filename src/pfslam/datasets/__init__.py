@@ -4,6 +4,9 @@
 * :mod:`~pfslam.datasets.laserlogs` -- any laser log by name or path (CARMEN, DP-SLAM, Mines)
 * :mod:`~pfslam.datasets.tum` -- TUM trajectories;  :mod:`~pfslam.datasets.relations` -- Kümmerle relations
 * :mod:`~pfslam.datasets.registry` -- canonical dataset names, the data root, ``resolve``
+* :mod:`~pfslam.datasets.g2o` -- g2o / TORO / iSAM pose graphs
+* :mod:`~pfslam.datasets.mrclam` -- UTIAS MRCLAM
+* :mod:`~pfslam.datasets.victoria` -- Victoria Park ASCII release;  :mod:`~pfslam.datasets.dlr` -- DLR circles
 * :mod:`~pfslam.datasets.errors` -- ``DataFormatError`` (file, line, expected, found), ``DatasetNotFound``
 
 The names below are imported lazily (on first use), so ``import pfslam.datasets`` is cheap.
@@ -42,7 +45,26 @@ _EXPORTS = {
     "dataset_paths": "registry",
     "known_datasets": "registry",
     # --- landmark and pose-graph readers (g2o, mrclam, victoria, dlr): their owner adds them here ---
-    # (e.g. "read_g2o": "g2o",)
+    "PoseGraph": "g2o",
+    "read_g2o": "g2o",
+    "write_g2o": "g2o",
+    "MRCLAM": "mrclam",
+    "MRCLAMRobot": "mrclam",
+    "MRCLAMMeasurements": "mrclam",
+    "read_mrclam": "mrclam",
+    "split_measurements": "mrclam",
+    "VictoriaPark": "victoria",
+    "VictoriaLaser": "victoria",
+    "VictoriaVehicle": "victoria",
+    "iter_victoria_laser": "victoria",
+    "read_victoria_park": "victoria",
+    "read_victoria_laser": "victoria",
+    "read_victoria_drs": "victoria",
+    "read_victoria_gps": "victoria",
+    "read_victoria_events": "victoria",
+    "read_victoria_graph": "victoria",
+    "DLRLog": "dlr",
+    "read_dlr": "dlr",
     # --- end of landmark and pose-graph readers ---
 }
 

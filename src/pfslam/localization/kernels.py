@@ -156,9 +156,34 @@ def raymarch_kernel(poses, angles, dcell, res, ox, oy, max_range, out):
             out[i, b] = min(_march(dcell, gx, gy, math.cos(a), math.sin(a), tmax) * res, max_range)
 
 
+@njit(cache=True, fastmath=True, inline="always")
+def _beam_logp(z, zs, max_range, c_hit, inv_s, p_rand, e_short, lam, normalize):
+    """Log density of reading ``z < max_range`` given the expected range ``zs`` (Table 6.1)."""
+    e = (z - zs) * inv_s
+    ph = c_hit * math.exp(-0.5 * e * e)
+    if normalize:
+        lo = zs * inv_s
+        hi = (max_range - zs) * inv_s
+        if lo < 6.0 or hi < 6.0:
+            eta = 0.5 * (math.erf(hi * 0.7071067811865476) + math.erf(lo * 0.7071067811865476))
+            if eta > 1e-12:
+                ph /= eta
+    p = ph + p_rand
+    if z <= zs:
+        ps = e_short
+        if normalize:
+            eta2 = -math.expm1(-lam * zs)
+            if eta2 > 1e-12:
+                ps /= eta2
+            else:
+                ps = 0.0
+        p += ps
+    return math.log(p)
+
+
 @njit(cache=True, fastmath=True)
 def beam_loglik_kernel(particles, offset, ranges, angles, dcell, res, ox, oy, max_range, params, normalize,
-                       out):
+                       out, per_beam):
     """Beam-model log-likelihoods ``(N,)`` of one scan for robot poses ``(N, 3)`` (Table 6.1).
 
     ``params = (z_hit, z_short, z_max, z_rand, sigma_hit, lambda_short)``.  Per beam, with ``z*`` the
@@ -169,28 +194,26 @@ def beam_loglik_kernel(particles, offset, ranges, angles, dcell, res, ox, oy, ma
 
     With ``normalize`` the hit density is renormalized on ``[0, max_range]`` and the short one on
     ``[0, z*]`` (eqs. 6.6 and 6.9); else ``eta = 1`` (as ROS AMCL).  Readings ``>= max_range`` take
-    only the ``z_max`` point mass (and ``z_rand`` is not added), as in AMCL.
+    only the ``z_max`` point mass (and ``z_rand`` is not added), as in :class:`pfslam.models.BeamModel`.
+    ``per_beam`` ``(N, B)`` (or ``(0, 0)`` to skip) receives the per-beam log densities.
     """
     nb = ranges.shape[0]
-    z_hit = params[0]
+    keep = per_beam.shape[0] == particles.shape[0]
     z_short = params[1]
     z_max = params[2]
-    z_rand = params[3]
     sigma = params[4]
     lam = params[5]
     inv_s = 1.0 / sigma
-    c_hit = z_hit * inv_s / math.sqrt(TWO_PI)
-    p_rand = z_rand / max_range
+    c_hit = params[0] * inv_s / math.sqrt(TWO_PI)
+    p_rand = params[3] / max_range
     inv = 1.0 / res
     tmax = max_range * inv
-    # per-beam quantities that do not depend on the particle
     e_short = np.empty(nb)
     is_max = np.empty(nb, dtype=np.bool_)
     for b in range(nb):
         is_max[b] = ranges[b] >= max_range
         e_short[b] = z_short * lam * math.exp(-lam * ranges[b])
     log_pmax = math.log(z_max) if z_max > 0 else -690.0
-    r2 = 1.0 / math.sqrt(2.0)
     for i in range(particles.shape[0]):
         c = math.cos(particles[i, 2])
         s = math.sin(particles[i, 2])
@@ -202,29 +225,14 @@ def beam_loglik_kernel(particles, offset, ranges, angles, dcell, res, ox, oy, ma
         acc = 0.0
         for b in range(nb):
             if is_max[b]:
-                acc += log_pmax
-                continue
-            a = lt + angles[b]
-            zs = min(_march(dcell, gx, gy, math.cos(a), math.sin(a), tmax) * res, max_range)
-            z = ranges[b]
-            e = (z - zs) * inv_s
-            ph = c_hit * math.exp(-0.5 * e * e)
-            if normalize:
-                lo = zs * inv_s
-                hi = (max_range - zs) * inv_s
-                if lo < 6.0 or hi < 6.0:
-                    eta = 0.5 * (math.erf(hi * r2) + math.erf(lo * r2))
-                    if eta > 1e-12:
-                        ph /= eta
-            p = ph + p_rand
-            if z <= zs:
-                ps = e_short[b]
-                if normalize:
-                    eta2 = -math.expm1(-lam * zs)
-                    if eta2 > 1e-12:
-                        ps /= eta2
-                p += ps
-            acc += math.log(p)
+                v = log_pmax
+            else:
+                a = lt + angles[b]
+                zs = min(_march(dcell, gx, gy, math.cos(a), math.sin(a), tmax) * res, max_range)
+                v = _beam_logp(ranges[b], zs, max_range, c_hit, inv_s, p_rand, e_short[b], lam, normalize)
+            acc += v
+            if keep:
+                per_beam[i, b] = v
         out[i] = acc
 
 

@@ -225,6 +225,9 @@ class MCL:
         Use every ``beam_step``-th beam.
     min_range : float
         Readings below this are invalid and dropped.
+    range_limit : float or None
+        Valid readings beyond this (but below the maximum range) are dropped: far end points are the
+        most sensitive to heading errors and are often outside the map.
     likelihood_power : float
         Exponent ``beta`` in ``(0, 1]`` applied to the scan log-likelihood.
     resampler : str or callable
@@ -236,8 +239,10 @@ class MCL:
     alpha_slow, alpha_fast : float
         Augmented MCL averaging rates (``0 <= alpha_slow < alpha_fast``); ``alpha_fast = 0`` turns
         random-particle injection off.
-    inject_min : float
-        Inject only when ``1 - w_fast / w_slow`` exceeds this (a dead band against noise).
+    inject_threshold : float
+        Dead band ``tau`` in ``[0, 1)``: the injection probability is
+        ``max(0, 1 - w_fast / ((1 - tau) w_slow))``, so nothing is injected until the short-term fit
+        falls below ``(1 - tau)`` times the long-term one (``tau = 0`` is Table 8.3).
     inject_reset : bool
         After an injection reset ``w_fast = w_slow`` (no repeated bursts from one drop), as AMCL does.
     inject_region : optional
@@ -272,13 +277,14 @@ class MCL:
         max_beams: int | None = 60,
         beam_step: int | None = None,
         min_range: float = 0.0,
+        range_limit: float | None = None,
         likelihood_power: float = 1.0,
         resampler="systematic",
         resample_ess: float = 0.5,
         resample_interval: int = 0,
         alpha_slow: float = 0.001,
         alpha_fast: float = 0.1,
-        inject_min: float = 0.0,
+        inject_threshold: float = 0.0,
         inject_reset: bool = False,
         inject_region=None,
         extra_noise: Iterable[tuple[float, float, float]] | None = None,
@@ -332,6 +338,9 @@ class MCL:
         self.max_beams = max_beams
         self.beam_step = beam_step
         self.min_range = float(min_range)
+        if range_limit is not None and not range_limit > min_range:
+            raise ValueError(f"MCL: range_limit must be > min_range, got {range_limit}")
+        self.range_limit = None if range_limit is None else float(range_limit)
         self.likelihood_power = float(likelihood_power)
         self.resampler_name = resampler if isinstance(resampler, str) else getattr(resampler, "__name__", "custom")
         self.resampler = get_resampler(resampler)
@@ -339,7 +348,9 @@ class MCL:
         self.resample_interval = int(resample_interval)
         self.alpha_slow = float(alpha_slow)
         self.alpha_fast = float(alpha_fast)
-        self.inject_min = float(inject_min)
+        if not 0 <= inject_threshold < 1:
+            raise ValueError(f"MCL: inject_threshold must be in [0, 1), got {inject_threshold}")
+        self.inject_threshold = float(inject_threshold)
         self.inject_reset = bool(inject_reset)
         self.inject_region = inject_region
         self._inject_cells = (
@@ -405,6 +416,8 @@ class MCL:
         if bad.any():
             r = np.where(bad, zmax, r)
         keep = (r >= self.min_range) & np.isfinite(a)
+        if self.range_limit is not None:
+            keep &= (r <= self.range_limit) | (r >= zmax)
         r, a = self.weigher.beams(r[keep], a[keep], zmax)
         return np.ascontiguousarray(r), np.ascontiguousarray(a), zmax
 
@@ -542,19 +555,13 @@ class MCL:
         else:
             ll = self.weigher.loglik(particles, self._offset(scan), r, a, zmax)
             ll = np.where(np.isnan(ll), -np.inf, ll)
-            # per-beam geometric-mean likelihood averaged under the predicted weights
-            wprior = np.empty(state.n)
-            normalize_kernel(np.ascontiguousarray(logw), wprior)
-            pb = ll / nb
-            m = float(pb.max())
-            if math.isfinite(m):
-                w_avg = math.exp(m) * float(wprior @ np.exp(pb - m))
+            new_logw = logw + self.likelihood_power * ll
+            if np.isfinite(new_logw).any():  # else every particle is impossible: keep the prediction
+                logw = new_logw
                 if self.alpha_fast > 0:
+                    w_avg = self.fit(particles[int(np.argmax(logw))], scan, beams=(r, a, zmax))
                     w_slow = w_avg if w_slow <= 0 else w_slow + self.alpha_slow * (w_avg - w_slow)
                     w_fast = w_avg if w_fast <= 0 else w_fast + self.alpha_fast * (w_avg - w_fast)
-            logw = logw + self.likelihood_power * ll
-            if not np.isfinite(logw).any():  # every particle impossible: keep the prediction
-                logw = state.logw
         w = np.empty(state.n)
         lse = normalize_kernel(np.ascontiguousarray(logw), w)
         logw = logw - lse if math.isfinite(lse) else np.full(state.n, -math.log(state.n))
@@ -567,9 +574,7 @@ class MCL:
         # ---- resampling (with random particles, KLD)
         p_inject = 0.0
         if self.alpha_fast > 0 and w_slow > 0:
-            p_inject = max(0.0, 1.0 - w_fast / w_slow)
-            if p_inject <= self.inject_min:
-                p_inject = 0.0
+            p_inject = max(0.0, 1.0 - w_fast / ((1.0 - self.inject_threshold) * w_slow))
         ess = 1.0 / float(w @ w)
         since = state.since_resample + 1
         do_resample = (
@@ -615,6 +620,19 @@ class MCL:
                       extra={"timings": timings, "ess": ess, "beams": nb, "p_inject": p_inject,
                              "resampled": bool(do_resample)})
         return new, est
+
+    def fit(self, pose: ArrayLike, scan: LaserScan, *, beams=None) -> float:
+        """Measurement fit used by augmented MCL: mean per-beam likelihood of ``scan`` at ``pose``.
+
+        ``(1 / B) sum_b p(z_b | pose)`` over the beams the model uses (``pose`` is the most
+        probable particle in :meth:`step`).  See the module notes for why this and not Table 8.3's
+        average of raw weights.  Returns 0 for a scan without usable beams.
+        """
+        r, a, zmax = self.select_beams(scan) if beams is None else beams
+        if r.shape[0] == 0:
+            return 0.0
+        lp = self.weigher.per_beam(self._pose3(pose, "fit: pose"), self._offset(scan), r, a, zmax)
+        return float(np.mean(np.exp(np.minimum(lp, 700.0))))
 
     def _resample(self, particles: Array, w: Array, p_inject: float, rng: np.random.Generator) -> tuple[Array, int]:
         """Resample (KLD or fixed count), replacing draws by random poses with probability ``p_inject``."""

@@ -42,19 +42,23 @@ __all__ = [
 
 @dataclass(frozen=True)
 class FieldParams:
-    """Likelihood-field parameters (Table 6.3).
+    """Likelihood-field parameters (Table 6.3), as :class:`pfslam.models.LikelihoodFieldModel`.
 
     ``sigma_hit`` [m] is the end-point noise; ``z_hit + z_rand`` need not be 1 (only their ratio and
     scale matter for the weights); ``max_range`` overrides the scan's own maximum range (the ``z_max``
-    of the random component) when given.
+    of the random component) when given; ``max_policy`` is ``"skip"`` (max-range readings ignored,
+    the book's policy) or ``"uniform"`` (each scores ``log(z_rand / max_range)``).
     """
 
     sigma_hit: float = 0.1
     z_hit: float = 0.95
     z_rand: float = 0.05
     max_range: float | None = None
+    max_policy: str = "skip"
 
     def __post_init__(self) -> None:
+        if self.max_policy not in ("skip", "uniform"):
+            raise ValueError(f"FieldParams: max_policy must be 'skip' or 'uniform', got {self.max_policy!r}")
         if not self.sigma_hit > 0:
             raise ValueError(f"FieldParams: sigma_hit must be > 0, got {self.sigma_hit}")
         if self.z_hit < 0 or self.z_rand < 0 or self.z_hit + self.z_rand <= 0:
@@ -111,11 +115,15 @@ def field_params_of(model) -> FieldParams | None:
     sigma = _first_attr(model, ("sigma_hit", "sigma"))
     if sigma is None:
         return None
+    z_rand = float(_first_attr(model, ("z_rand", "z_random"), 0.05))
+    if not z_rand > 0:
+        return None  # the generic path handles z_rand = 0 (-inf log-likelihoods)
     return FieldParams(
         sigma_hit=float(sigma),
         z_hit=float(_first_attr(model, ("z_hit",), 0.95)),
-        z_rand=float(_first_attr(model, ("z_rand", "z_random"), 0.05)),
+        z_rand=z_rand,
         max_range=_first_attr(model, ("max_range", "z_max_range")),
+        max_policy=str(_first_attr(model, ("max_policy",), "skip")),
     )
 
 
@@ -128,6 +136,8 @@ def beam_params_of(model) -> BeamParams | None:
     if isinstance(model, BeamParams):
         return model
     if "BeamModel" not in type(model).__name__:
+        return None
+    if not float(_first_attr(model, ("z_rand",), 0.0)) > 0:
         return None
     names = ("z_hit", "z_short", "z_max", "z_rand", "sigma_hit", "lambda_short")
     vals = {}
@@ -165,19 +175,47 @@ class FieldWeigher:
         return self._tables[zmax]
 
     def beams(self, ranges: Array, angles: Array, max_range: float) -> tuple[Array, Array]:
-        """Beams the model uses: it skips max-range readings."""
+        """Beams the model uses: ``"skip"`` drops max-range readings, ``"uniform"`` keeps them."""
+        if self.params.max_policy == "uniform":
+            return ranges, angles
         zmax = float(self.params.max_range or max_range)
         keep = ranges < min(zmax, max_range)
         return ranges[keep], angles[keep]
 
     def loglik(self, particles: Array, offset: Array, ranges: Array, angles: Array, max_range: float) -> Array:
         tab, outside = self.table(max_range)
-        ex = np.ascontiguousarray(ranges * np.cos(angles))
-        ey = np.ascontiguousarray(ranges * np.sin(angles))
+        zmax = float(self.params.max_range or max_range)
+        hit = ranges < min(zmax, max_range)
+        n_max = int(ranges.shape[0] - hit.sum())
+        ex = np.ascontiguousarray(ranges[hit] * np.cos(angles[hit]))
+        ey = np.ascontiguousarray(ranges[hit] * np.sin(angles[hit]))
         out = np.empty(particles.shape[0])
         v = self.view
         field_loglik_kernel(particles, offset, ex, ey, tab, v.resolution, float(v.origin[0]), float(v.origin[1]),
                             outside, out)
+        if n_max:
+            out += n_max * outside
+        return out
+
+    def per_beam(self, pose: Array, offset: Array, ranges: Array, angles: Array, max_range: float) -> Array:
+        """Per-beam log-likelihoods ``(B,)`` for one robot pose ``(3,)`` (same interpolation as the kernel)."""
+        tab, outside = self.table(max_range)
+        zmax = float(self.params.max_range or max_range)
+        lp = compose(np.asarray(pose, dtype=np.float64), offset)
+        a = lp[2] + angles
+        v = self.view
+        gx = (lp[0] + ranges * np.cos(a) - v.origin[0]) / v.resolution - 0.5
+        gy = (lp[1] + ranges * np.sin(a) - v.origin[1]) / v.resolution - 0.5
+        ix = np.floor(gx).astype(np.int64)
+        iy = np.floor(gy).astype(np.int64)
+        h, w = tab.shape
+        inside = (ix >= 0) & (iy >= 0) & (ix < w - 1) & (iy < h - 1) & (ranges < min(zmax, max_range))
+        out = np.full(ranges.shape[0], outside)
+        i, j = ix[inside], iy[inside]
+        ax, ay = gx[inside] - i, gy[inside] - j
+        v0 = tab[j, i] + ax * (tab[j, i + 1] - tab[j, i])
+        v1 = tab[j + 1, i] + ax * (tab[j + 1, i + 1] - tab[j + 1, i])
+        out[inside] = v0 + ay * (v1 - v0)
         return out
 
 
@@ -201,19 +239,38 @@ class BeamWeigher:
         out = np.empty(particles.shape[0])
         beam_loglik_kernel(particles, offset, np.ascontiguousarray(ranges), np.ascontiguousarray(angles),
                            v.dcell, v.resolution, float(v.origin[0]), float(v.origin[1]), zmax,
-                           self._p, bool(self.params.normalize), out)
+                           self._p, bool(self.params.normalize), out, np.empty((0, 0)))
         return out
+
+    def per_beam(self, pose: Array, offset: Array, ranges: Array, angles: Array, max_range: float) -> Array:
+        """Per-beam log densities ``(B,)`` for one robot pose ``(3,)``."""
+        zmax = float(self.params.max_range or max_range)
+        v = self.view
+        out = np.empty(1)
+        pb = np.empty((1, ranges.shape[0]))
+        beam_loglik_kernel(np.ascontiguousarray(pose, dtype=np.float64).reshape(1, 3), offset,
+                           np.ascontiguousarray(ranges), np.ascontiguousarray(angles), v.dcell, v.resolution,
+                           float(v.origin[0]), float(v.origin[1]), zmax, self._p, bool(self.params.normalize), out,
+                           pb)
+        return pb[0]
 
 
 class GenericWeigher:
-    """Any sensor model with ``log_likelihood(grid, laser_poses (N, 3), z (B,), angles (B,)) -> (N,)``."""
+    """Any sensor model with ``log_likelihood(grid, laser_poses (N, 3), z (B,), angles (B,)) -> (N,)``.
+
+    A model with ``log_likelihood_grid`` (the beam model of :mod:`pfslam.models`) is called through
+    that; a model with ``precompute(grid)`` (the likelihood field) is given its precomputed table.
+    """
 
     kind = "generic"
 
     def __init__(self, grid, model) -> None:
-        if not hasattr(model, "log_likelihood"):
+        fn = getattr(model, "log_likelihood_grid", None) or getattr(model, "log_likelihood", None)
+        if fn is None:
             raise TypeError(f"sensor model {type(model).__name__} has no log_likelihood(grid, poses, z, angles)")
-        self.grid = grid
+        self._fn = fn
+        self.grid = model.precompute(grid) if hasattr(model, "precompute") and not hasattr(
+            model, "log_likelihood_grid") else grid
         self.model = model
 
     def beams(self, ranges: Array, angles: Array, max_range: float) -> tuple[Array, Array]:
@@ -221,7 +278,13 @@ class GenericWeigher:
 
     def loglik(self, particles: Array, offset: Array, ranges: Array, angles: Array, max_range: float) -> Array:
         laser = compose(particles, offset)
-        ll = np.asarray(self.model.log_likelihood(self.grid, laser, ranges, angles), dtype=np.float64)
+        ll = np.asarray(self._fn(self.grid, laser, ranges, angles), dtype=np.float64)
         if ll.shape != (particles.shape[0],):
             raise ValueError(f"sensor model returned shape {ll.shape}, expected ({particles.shape[0]},)")
         return np.where(np.isnan(ll), -np.inf, ll)
+
+    def per_beam(self, pose: Array, offset: Array, ranges: Array, angles: Array, max_range: float) -> Array:
+        """Per-beam log-likelihoods ``(B,)`` for one robot pose (one model call per beam)."""
+        p = np.asarray(pose, dtype=np.float64).reshape(1, 3)
+        return np.array([self.loglik(p, offset, ranges[b:b + 1], angles[b:b + 1], max_range)[0]
+                         for b in range(ranges.shape[0])])

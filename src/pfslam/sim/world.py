@@ -31,7 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 
 Array = NDArray[np.float64]
 
-__all__ = ["World", "load_world", "make_landmark_world", "make_office"]
+__all__ = ["World", "load_world", "make_landmark_world", "make_office", "point_segment_distance"]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -326,18 +326,22 @@ class World:
     def free_mask(self, resolution: float = 0.05, margin: float = 1.0) -> tuple[NDArray[np.bool_], Array]:
         """Free cells: centre inside the boundary and not occupied.  ``-> (free (H, W), origin (2,))``."""
         occ, origin = self.rasterize(resolution, margin)
-        h, w = occ.shape
-        if self.boundary is None:
-            inside = np.ones((h, w), dtype=bool)
-        else:
-            cx = origin[0] + (np.arange(w) + 0.5) * resolution
-            cy = origin[1] + (np.arange(h) + 0.5) * resolution
-            gx, gy = np.meshgrid(cx, cy)
-            inside = _points_in_polygon(gx, gy, self.boundary)
-        return inside & ~occ, origin
+        return self._inside_mask(occ.shape, origin, resolution) & ~occ, origin
 
-    def to_grid(self, resolution: float = 0.05, margin: float = 1.0):
-        """The world as a :class:`pfslam.maps.OccupancyGrid` (walls and solids occupied, rest free).
+    def _inside_mask(self, shape: tuple[int, int], origin: Array, resolution: float) -> NDArray[np.bool_]:
+        h, w = shape
+        if self.boundary is None:
+            return np.ones((h, w), dtype=bool)
+        cx = origin[0] + (np.arange(w) + 0.5) * resolution
+        cy = origin[1] + (np.arange(h) + 0.5) * resolution
+        gx, gy = np.meshgrid(cx, cy)
+        return _points_in_polygon(gx, gy, self.boundary)
+
+    def to_grid(self, resolution: float = 0.05, margin: float = 1.0, *, unknown_outside: bool = True):
+        """The world as a :class:`pfslam.maps.OccupancyGrid`.
+
+        Walls and solids are occupied; the rest inside the boundary is free; outside the boundary
+        is unknown (log odds 0), or free with ``unknown_outside=False``.
 
         Parameters
         ----------
@@ -345,11 +349,14 @@ class World:
             Cell size in metres.
         margin : float
             Border around :attr:`bounds` in metres.
+        unknown_outside : bool
+            Leave the cells outside the boundary unknown.
         """
         from pfslam.maps import OccupancyGrid
 
         occ, origin = self.rasterize(resolution, margin)
-        return OccupancyGrid.from_occupancy(occ, resolution, origin)
+        free = self._inside_mask(occ.shape, origin, resolution) & ~occ if unknown_outside else None
+        return OccupancyGrid.from_occupancy(occ, resolution, origin, free=free)
 
     def free_space_sampler(
         self, clearance: float = 0.3, resolution: float = 0.05

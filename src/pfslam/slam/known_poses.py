@@ -84,7 +84,9 @@ class KnownPoseMapper:
         if poses is not None:
             t, p = (np.asarray(a, dtype=np.float64) for a in poses)
             if p.ndim != 2 or p.shape[1] != 3 or t.shape != (p.shape[0],):
-                raise ValueError(f"poses: expected (T,) timestamps and (T, 3) poses, got {t.shape}, {p.shape}")
+                raise ValueError(
+                    f"poses: expected (T,) timestamps and (T, 3) poses, got {t.shape}, {p.shape}"
+                )
             self._traj = (t, p)
         self.grid: OccupancyGrid | None = None
         self.stats = MappingStats()

@@ -1,0 +1,751 @@
+"""Copy-on-write tiled occupancy maps shared between the particles of a Rao-Blackwellized filter.
+
+Every particle of grid SLAM carries its own map (Grisetti, Stachniss & Burgard, IEEE T-RO 23(1), 2007,
+sec. III), but after resampling most of those maps are identical: the children of one parent differ
+only in the cells seen since.  GMapping keeps each map as a two-level array of reference-counted
+patches (``HierarchicalArray2D`` with ``autoptr`` cells); this module does the same with flat arrays
+that numba kernels can work on:
+
+* a **tile pool**: ``C`` tiles of ``T x T`` cells (``T = 2**bits``, 64 by default), each cell holding
+  ``hits`` and ``visits`` counts (``uint16``; the occupancy frequency ``hits / visits`` of the
+  "reflection" / counting model, Thrun et al., *Probabilistic Robotics*, sec. 9.2 and Hähnel's counting
+  maps used by GMapping), the mean of the beam end points that hit it (``mean``, ``int8`` pair in units
+  of ``resolution / 256`` from the cell centre, as GMapping's ``PointAccumulator``), and ``near``, the
+  offset to the nearest occupied cell within ``radius`` cells (``int8`` pair, ``NEAR_NONE`` when there is
+  none) -- a truncated nearest-neighbour field that gives the scan matcher its correspondences in O(1);
+* per particle a **tile table** ``(N, TY, TX)`` of tile ids into the pool (``-1``: never observed);
+* **reference counts** per tile.  Resampling copies tables only (:meth:`TileMaps.resample`, a few
+  kilobytes per particle); the first write of a particle into a tile whose count is above one copies
+  that tile (copy on write), so a scan costs each particle only the tiles it touches.
+
+Cells live on one global lattice: cell ``(ix, iy) = (floor(x / res), floor(y / res))``, tile
+``(ix >> bits, iy >> bits)``; a table covers the tiles ``[tx0, tx0 + TX) x [ty0, ty0 + TY)`` and grows
+(:meth:`TileMaps.ensure_extent`) when the robot reaches beyond it.
+
+A cell is **occupied** when ``hits > 0`` and ``hits >= occ_thresh * visits``, **free** when it has been
+visited otherwise, **unknown** while ``visits == 0``.  Scan insertion (:func:`_insert_scan`) traces
+each beam with Bresenham's line algorithm: every cell before the end point gets a visit, the end cell
+of a hit a visit and a hit (and moves its mean); cells whose state flips update the ``near`` field
+around them (a new occupied cell lowers ``near`` within ``radius``; a cell that became free makes the
+cells that pointed at it search again).
+
+Memory: the pool is allocated once with ``np.zeros``, whose pages the operating system commits only
+when first written, and freed tiles are reused last-in first-out, so the resident size follows the
+number of live tiles.  When the pool runs out it grows by half.
+
+Kernels are numba-compiled pure functions over the arrays; they never draw random numbers.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["NEAR_NONE", "MapStats", "TileMaps"]
+
+#: ``near[..., 0]`` of a cell with no occupied cell within the radius.
+NEAR_NONE = -128
+#: Sub-cell mean units per cell.
+MEAN_SCALE = 256.0
+_UINT16_MAX = 65535
+
+
+# ------------------------------------------------------------------------------------------------
+# kernels: pool management
+# ------------------------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _alloc(refs, free, meta):  # pragma: no cover - compiled
+    """Pop a free tile id (or take a fresh one); its count is set to 1.  The caller checked capacity."""
+    if meta[0] > 0:
+        meta[0] -= 1
+        t = free[meta[0]]
+    else:
+        t = meta[1]
+        meta[1] += 1
+    refs[t] = 1
+    meta[3] += 1
+    return t
+
+
+@njit(cache=True)
+def _release(t, refs, free, meta):  # pragma: no cover - compiled
+    refs[t] -= 1
+    if refs[t] == 0:
+        free[meta[0]] = t
+        meta[0] += 1
+
+
+@njit(cache=True)
+def _clear_tile(t, hits, visits, mean, near):  # pragma: no cover - compiled
+    hits[t] = 0
+    visits[t] = 0
+    mean[t] = 0
+    near[t, :, :, 0] = NEAR_NONE
+    near[t, :, :, 1] = 0
+
+
+@njit(cache=True)
+def _copy_tile(src, dst, hits, visits, mean, near):  # pragma: no cover - compiled
+    hits[dst] = hits[src]
+    visits[dst] = visits[src]
+    mean[dst] = mean[src]
+    near[dst] = near[src]
+
+
+@njit(cache=True)
+def _lookup(table, p, ix, iy, tx0, ty0, bits):  # pragma: no cover - compiled
+    """Tile id holding cell ``(ix, iy)`` in particle ``p``'s map, -1 if none (or outside the table)."""
+    ty = (iy >> bits) - ty0
+    tx = (ix >> bits) - tx0
+    if ty < 0 or tx < 0 or ty >= table.shape[1] or tx >= table.shape[2]:
+        return -1
+    return table[p, ty, tx]
+
+
+@njit(cache=True)
+def _writable(table, p, ix, iy, tx0, ty0, bits, hits, visits, mean, near, refs, free, meta):  # pragma: no cover
+    """Tile id of cell ``(ix, iy)`` that particle ``p`` may write: allocated if missing, copied if shared.
+
+    Returns -1 when the cell is outside the table (the caller skips it)."""
+    ty = (iy >> bits) - ty0
+    tx = (ix >> bits) - tx0
+    if ty < 0 or tx < 0 or ty >= table.shape[1] or tx >= table.shape[2]:
+        return -1
+    t = table[p, ty, tx]
+    if t < 0:
+        t = _alloc(refs, free, meta)
+        _clear_tile(t, hits, visits, mean, near)
+        table[p, ty, tx] = t
+    elif refs[t] > 1:
+        n = _alloc(refs, free, meta)
+        _copy_tile(t, n, hits, visits, mean, near)
+        refs[t] -= 1
+        table[p, ty, tx] = n
+        meta[2] += 1
+        t = n
+    return t
+
+
+@njit(cache=True)
+def _is_occ(h, v, occ_thresh):  # pragma: no cover - compiled
+    return h > 0 and h >= occ_thresh * v
+
+
+@njit(cache=True)
+def _occupied_at(table, p, ix, iy, tx0, ty0, bits, hits, visits, occ_thresh):  # pragma: no cover
+    t = _lookup(table, p, ix, iy, tx0, ty0, bits)
+    if t < 0:
+        return False
+    m = (1 << bits) - 1
+    return _is_occ(hits[t, iy & m, ix & m], visits[t, iy & m, ix & m], occ_thresh)
+
+
+# ------------------------------------------------------------------------------------------------
+# kernels: scan insertion and the nearest-occupied field
+# ------------------------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _push(buf, n, ix, iy, kind):  # pragma: no cover - compiled
+    if n >= buf.shape[0]:
+        nb = np.empty((2 * buf.shape[0], 3), dtype=np.int64)
+        nb[: buf.shape[0]] = buf
+        buf = nb
+    buf[n, 0] = ix
+    buf[n, 1] = iy
+    buf[n, 2] = kind
+    return buf, n + 1
+
+
+@njit(cache=True)
+def _visit(t, ly, lx, hits, visits):  # pragma: no cover - compiled
+    if visits[t, ly, lx] == _UINT16_MAX:
+        visits[t, ly, lx] = _UINT16_MAX // 2
+        hits[t, ly, lx] = hits[t, ly, lx] // 2
+    visits[t, ly, lx] += 1
+
+
+@njit(cache=True)
+def _nearest_search(table, p, qx, qy, tx0, ty0, bits, hits, visits, occ_thresh, radius):  # pragma: no cover
+    """Offset ``(dx, dy)`` to the nearest occupied cell within ``radius`` of ``(qx, qy)`` (exhaustive)."""
+    best = radius * radius + 1
+    bx = NEAR_NONE
+    by = 0
+    for dy in range(-radius, radius + 1):
+        for dx in range(-radius, radius + 1):
+            d2 = dx * dx + dy * dy
+            if d2 < best and _occupied_at(table, p, qx + dx, qy + dy, tx0, ty0, bits, hits, visits, occ_thresh):
+                best = d2
+                bx = dx
+                by = dy
+    return bx, by
+
+
+@njit(cache=True)
+def _set_near(table, p, qx, qy, nx, ny, tx0, ty0, bits, hits, visits, mean, near, refs, free, meta):  # pragma: no cover
+    """Write ``near(q) = (nx, ny)`` if it differs (copying the tile only then)."""
+    m = (1 << bits) - 1
+    t = _lookup(table, p, qx, qy, tx0, ty0, bits)
+    if t >= 0:
+        cx = near[t, qy & m, qx & m, 0]
+        cy = near[t, qy & m, qx & m, 1]
+        if cx == nx and (nx == NEAR_NONE or cy == ny):
+            return
+    elif nx == NEAR_NONE:
+        return
+    t = _writable(table, p, qx, qy, tx0, ty0, bits, hits, visits, mean, near, refs, free, meta)
+    if t >= 0:
+        near[t, qy & m, qx & m, 0] = nx
+        near[t, qy & m, qx & m, 1] = ny
+
+
+@njit(cache=True)
+def _update_near(table, p, buf, n, tx0, ty0, bits, hits, visits, mean, near, refs, free, meta,
+                 occ_thresh, radius):  # pragma: no cover - compiled
+    """Repair the ``near`` field after the cells in ``buf[:n]`` changed state (kind 0: became free,
+    kind 1: became occupied).  Cells that became free first (their dependants search again), then
+    the new occupied cells lower ``near`` within ``radius``."""
+    m = (1 << bits) - 1
+    r2 = radius * radius
+    for k in range(n):
+        if buf[k, 2] != 0:
+            continue
+        cx = buf[k, 0]
+        cy = buf[k, 1]
+        if _occupied_at(table, p, cx, cy, tx0, ty0, bits, hits, visits, occ_thresh):
+            continue  # flipped back
+        for dy in range(-radius, radius + 1):
+            for dx in range(-radius, radius + 1):
+                if dx * dx + dy * dy > r2:
+                    continue
+                qx = cx + dx
+                qy = cy + dy
+                t = _lookup(table, p, qx, qy, tx0, ty0, bits)
+                if t < 0:
+                    continue
+                ox = near[t, qy & m, qx & m, 0]
+                if ox == NEAR_NONE or ox != -dx or near[t, qy & m, qx & m, 1] != -dy:
+                    continue
+                bx, by = _nearest_search(table, p, qx, qy, tx0, ty0, bits, hits, visits, occ_thresh, radius)
+                _set_near(table, p, qx, qy, bx, by, tx0, ty0, bits, hits, visits, mean, near, refs, free, meta)
+    for k in range(n):
+        if buf[k, 2] != 1:
+            continue
+        cx = buf[k, 0]
+        cy = buf[k, 1]
+        if not _occupied_at(table, p, cx, cy, tx0, ty0, bits, hits, visits, occ_thresh):
+            continue
+        for dy in range(-radius, radius + 1):
+            for dx in range(-radius, radius + 1):
+                d2 = dx * dx + dy * dy
+                if d2 > r2:
+                    continue
+                qx = cx + dx
+                qy = cy + dy
+                t = _lookup(table, p, qx, qy, tx0, ty0, bits)
+                if t >= 0:
+                    ox = near[t, qy & m, qx & m, 0]
+                    if ox != NEAR_NONE:
+                        oy = near[t, qy & m, qx & m, 1]
+                        if ox * ox + oy * oy <= d2:
+                            continue
+                _set_near(table, p, qx, qy, -dx, -dy, tx0, ty0, bits, hits, visits, mean, near, refs, free, meta)
+
+
+@njit(cache=True)
+def _insert_scan(table, p, tx0, ty0, bits, inv_res, hits, visits, mean, near, refs, free, meta,
+                 lx0, ly0, ex, ey, is_hit, occ_thresh, radius, buf):  # pragma: no cover - compiled
+    """Insert one scan into particle ``p``'s map.
+
+    ``(lx0, ly0)`` is the laser position in the world, ``ex, ey (B,)`` the beam end points in the world,
+    ``is_hit (B,)`` whether a beam ends on an obstacle (else it only clears free space up to its end).
+    Returns the (possibly grown) change buffer."""
+    m = (1 << bits) - 1
+    n = 0
+    x0 = int(math.floor(lx0 * inv_res))
+    y0 = int(math.floor(ly0 * inv_res))
+    for b in range(ex.shape[0]):
+        fx = ex[b] * inv_res
+        fy = ey[b] * inv_res
+        x1 = int(math.floor(fx))
+        y1 = int(math.floor(fy))
+        # Bresenham from (x0, y0) to (x1, y1); every cell but the last is passed through
+        dx = abs(x1 - x0)
+        dy = -abs(y1 - y0)
+        sx = 1 if x0 < x1 else -1
+        sy = 1 if y0 < y1 else -1
+        err = dx + dy
+        x = x0
+        y = y0
+        ctx = -(1 << 62)
+        cty = 0
+        t = -1
+        while x != x1 or y != y1:
+            if (x >> bits) != ctx or (y >> bits) != cty:
+                ctx = x >> bits
+                cty = y >> bits
+                t = _writable(table, p, x, y, tx0, ty0, bits, hits, visits, mean, near, refs, free, meta)
+            if t >= 0:
+                lx = x & m
+                ly = y & m
+                was = _is_occ(hits[t, ly, lx], visits[t, ly, lx], occ_thresh)
+                _visit(t, ly, lx, hits, visits)
+                if was and not _is_occ(hits[t, ly, lx], visits[t, ly, lx], occ_thresh):
+                    buf, n = _push(buf, n, x, y, 0)
+            e2 = 2 * err
+            if e2 >= dy:
+                err += dy
+                x += sx
+            if e2 <= dx:
+                err += dx
+                y += sy
+        t = _writable(table, p, x1, y1, tx0, ty0, bits, hits, visits, mean, near, refs, free, meta)
+        if t < 0:
+            continue
+        lx = x1 & m
+        ly = y1 & m
+        was = _is_occ(hits[t, ly, lx], visits[t, ly, lx], occ_thresh)
+        _visit(t, ly, lx, hits, visits)
+        if is_hit[b]:
+            if hits[t, ly, lx] < _UINT16_MAX:
+                hits[t, ly, lx] += 1
+            h = float(hits[t, ly, lx])
+            ox = min(max((fx - x1 - 0.5) * MEAN_SCALE, -128.0), 127.0)
+            oy = min(max((fy - y1 - 0.5) * MEAN_SCALE, -128.0), 127.0)
+            mx = float(mean[t, ly, lx, 0])
+            my = float(mean[t, ly, lx, 1])
+            mean[t, ly, lx, 0] = np.int8(min(max(round(mx + (ox - mx) / h), -128.0), 127.0))
+            mean[t, ly, lx, 1] = np.int8(min(max(round(my + (oy - my) / h), -128.0), 127.0))
+        now = _is_occ(hits[t, ly, lx], visits[t, ly, lx], occ_thresh)
+        if was != now:
+            buf, n = _push(buf, n, x1, y1, 1 if now else 0)
+    _update_near(table, p, buf, n, tx0, ty0, bits, hits, visits, mean, near, refs, free, meta, occ_thresh, radius)
+    return buf
+
+
+@njit(cache=True)
+def _insert_many(table, particles, start, tx0, ty0, bits, inv_res, hits, visits, mean, near, refs, free,
+                 meta, laser_xy, ex, ey, is_hit, occ_thresh, radius, need):  # pragma: no cover - compiled
+    """Insert a scan into the maps of ``particles[start:]``; ``laser_xy (P, 2)``, ``ex, ey (P, B)``.
+
+    Before each particle checks that ``need`` tiles are available; if not, returns the position to
+    resume from (the caller grows the pool), else -1."""
+    cap = refs.shape[0]
+    buf = np.empty((1024, 3), dtype=np.int64)
+    for k in range(start, particles.shape[0]):
+        if meta[0] + cap - meta[1] < need:
+            return k
+        buf = _insert_scan(table, particles[k], tx0, ty0, bits, inv_res, hits, visits, mean, near, refs, free,
+                           meta, laser_xy[k, 0], laser_xy[k, 1], ex[k], ey[k], is_hit, occ_thresh, radius, buf)
+    return -1
+
+
+@njit(cache=True)
+def _resample_tables(table, idx, refs, free, meta):  # pragma: no cover - compiled
+    """New tables ``table[idx]`` with the reference counts moved accordingly."""
+    n_new = idx.shape[0]
+    TY = table.shape[1]
+    TX = table.shape[2]
+    out = np.empty((n_new, TY, TX), dtype=np.int32)
+    for i in range(n_new):
+        src = idx[i]
+        for y in range(TY):
+            for x in range(TX):
+                t = table[src, y, x]
+                out[i, y, x] = t
+                if t >= 0:
+                    refs[t] += 1
+    for j in range(table.shape[0]):
+        for y in range(TY):
+            for x in range(TX):
+                t = table[j, y, x]
+                if t >= 0:
+                    _release(t, refs, free, meta)
+    return out
+
+
+@njit(cache=True)
+def _dense(table, p, bits, hits, visits, mean, y_lo, y_hi, x_lo, x_hi):  # pragma: no cover - compiled
+    """Hits, visits and means of the tile rectangle ``[y_lo, y_hi) x [x_lo, x_hi)`` of table ``p``."""
+    T = 1 << bits
+    H = (y_hi - y_lo) * T
+    W = (x_hi - x_lo) * T
+    oh = np.zeros((H, W), dtype=np.uint16)
+    ov = np.zeros((H, W), dtype=np.uint16)
+    om = np.zeros((H, W, 2), dtype=np.int8)
+    for ty in range(y_lo, y_hi):
+        for tx in range(x_lo, x_hi):
+            t = table[p, ty, tx]
+            if t < 0:
+                continue
+            r0 = (ty - y_lo) * T
+            c0 = (tx - x_lo) * T
+            oh[r0 : r0 + T, c0 : c0 + T] = hits[t]
+            ov[r0 : r0 + T, c0 : c0 + T] = visits[t]
+            om[r0 : r0 + T, c0 : c0 + T] = mean[t]
+    return oh, ov, om
+
+
+# ------------------------------------------------------------------------------------------------
+# Python side
+# ------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class MapStats:
+    """Memory statistics of a :class:`TileMaps`.
+
+    Attributes
+    ----------
+    live_tiles : int
+        Tiles with a positive reference count.
+    table_refs : int
+        Tile references summed over all particles' tables (what unshared maps would hold).
+    shared_tiles : int
+        Live tiles referenced by more than one particle.
+    capacity : int
+        Tiles the pool can hold without growing.
+    high_water : int
+        Tiles ever touched (resident pool pages are about ``high_water * tile_bytes``).
+    tile_bytes : int
+        Bytes per tile.
+    copies : int
+        Copy-on-write tile copies so far.
+    allocations : int
+        Tile allocations (new or copied) so far.
+    """
+
+    live_tiles: int
+    table_refs: int
+    shared_tiles: int
+    capacity: int
+    high_water: int
+    tile_bytes: int
+    copies: int
+    allocations: int
+
+    @property
+    def live_bytes(self) -> int:
+        return self.live_tiles * self.tile_bytes
+
+    @property
+    def sharing(self) -> float:
+        """``table_refs / live_tiles``: how many particles share a tile on average."""
+        return self.table_refs / self.live_tiles if self.live_tiles else 0.0
+
+
+class TileMaps:
+    """The maps of ``N`` particles as copy-on-write tiles in one pool.
+
+    Parameters
+    ----------
+    n_particles : int
+    resolution : float
+        Cell size in metres.
+    bits : int
+        Tiles are ``2**bits`` cells square (4..8).
+    radius : int
+        Radius in cells of the nearest-occupied field (1..16).
+    occ_thresh : float
+        A cell is occupied when ``hits >= occ_thresh * visits`` (and ``hits > 0``), in (0, 1].
+    capacity : int, optional
+        Initial pool size in tiles (default: 1 GiB of address space; pages are committed on first
+        write, and the pool grows by half when full).
+
+    Attributes
+    ----------
+    table : ndarray of int32, shape (N, TY, TX)
+        Tile ids per particle (``-1``: unobserved).
+    tx0, ty0 : int
+        Global tile coordinates of ``table[:, 0, 0]``.
+    """
+
+    def __init__(
+        self,
+        n_particles: int,
+        resolution: float,
+        *,
+        bits: int = 6,
+        radius: int = 4,
+        occ_thresh: float = 0.25,
+        capacity: int | None = None,
+    ) -> None:
+        if isinstance(n_particles, bool) or not isinstance(n_particles, int | np.integer) or n_particles < 1:
+            raise ValueError(f"n_particles: expected a positive integer, got {n_particles!r}")
+        if not (isinstance(resolution, int | float) and math.isfinite(resolution) and resolution > 0):
+            raise ValueError(f"resolution: expected a positive number of metres, got {resolution!r}")
+        if not isinstance(bits, int | np.integer) or not 4 <= bits <= 8:
+            raise ValueError(f"bits: expected an integer in 4..8, got {bits!r}")
+        if not isinstance(radius, int | np.integer) or not 1 <= radius <= 16:
+            raise ValueError(f"radius: expected an integer in 1..16, got {radius!r}")
+        if not 0.0 < occ_thresh <= 1.0:
+            raise ValueError(f"occ_thresh: expected a number in (0, 1], got {occ_thresh!r}")
+        self.n = int(n_particles)
+        self.resolution = float(resolution)
+        self.inv_res = 1.0 / self.resolution
+        self.bits = int(bits)
+        self.T = 1 << self.bits
+        self.radius = int(radius)
+        self.occ_thresh = float(occ_thresh)
+        self.tile_bytes = self.T * self.T * 8
+        if capacity is None:
+            capacity = max(64, (1 << 30) // self.tile_bytes)
+        if capacity < 1:
+            raise ValueError(f"capacity: expected a positive number of tiles, got {capacity!r}")
+        self._alloc_pool(int(capacity))
+        self.table = np.full((self.n, 1, 1), -1, dtype=np.int32)
+        self.tx0 = 0
+        self.ty0 = 0
+        self._buf_need = 0
+
+    # -------------------------------------------------------------------------------- pool
+    def _alloc_pool(self, capacity: int) -> None:
+        T = self.T
+        self.hits = np.zeros((capacity, T, T), dtype=np.uint16)
+        self.visits = np.zeros((capacity, T, T), dtype=np.uint16)
+        self.mean = np.zeros((capacity, T, T, 2), dtype=np.int8)
+        self.near = np.zeros((capacity, T, T, 2), dtype=np.int8)
+        self.refs = np.zeros(capacity, dtype=np.int32)
+        self.free = np.zeros(capacity, dtype=np.int32)
+        #: [free count, high water, copies, allocations]
+        self.meta = np.zeros(4, dtype=np.int64)
+
+    @property
+    def capacity(self) -> int:
+        return int(self.refs.shape[0])
+
+    def _grow_pool(self, need: int) -> None:
+        old = self.capacity
+        new = max(old + need, old + old // 2)
+        hw = int(self.meta[1])
+        for name in ("hits", "visits", "mean", "near", "refs", "free"):
+            a = getattr(self, name)
+            b = np.zeros((new,) + a.shape[1:], dtype=a.dtype)
+            if name == "free":
+                b[: int(self.meta[0])] = a[: int(self.meta[0])]
+            else:
+                b[:hw] = a[:hw]
+            setattr(self, name, b)
+
+    # -------------------------------------------------------------------------------- extent
+    def ensure_extent(self, xmin: float, ymin: float, xmax: float, ymax: float) -> None:
+        """Grow the tables so that the world box ``[xmin, xmax] x [ymin, ymax]`` (metres) is covered,
+        with the nearest-field radius as margin.  Growth adds at least a quarter of the size."""
+        for v, name in ((xmin, "xmin"), (ymin, "ymin"), (xmax, "xmax"), (ymax, "ymax")):
+            if not math.isfinite(v):
+                raise ValueError(f"ensure_extent: {name} must be finite, got {v}")
+        if xmax < xmin or ymax < ymin:
+            raise ValueError(f"ensure_extent: empty box [{xmin}, {xmax}] x [{ymin}, {ymax}]")
+        margin = (self.radius + 2) * self.resolution
+        T = self.T
+        need_x0 = math.floor((xmin - margin) * self.inv_res) >> self.bits
+        need_y0 = math.floor((ymin - margin) * self.inv_res) >> self.bits
+        need_x1 = (math.floor((xmax + margin) * self.inv_res) >> self.bits) + 1
+        need_y1 = (math.floor((ymax + margin) * self.inv_res) >> self.bits) + 1
+        _, TY, TX = self.table.shape
+        cur_x1 = self.tx0 + TX
+        cur_y1 = self.ty0 + TY
+        empty = bool(np.all(self.table < 0)) and TX == 1 and TY == 1
+        if empty:
+            x0, y0, x1, y1 = need_x0, need_y0, need_x1, need_y1
+        else:
+            if need_x0 >= self.tx0 and need_y0 >= self.ty0 and need_x1 <= cur_x1 and need_y1 <= cur_y1:
+                return
+            gx = max(TX // 4, 2)
+            gy = max(TY // 4, 2)
+            x0 = min(self.tx0, need_x0 - (gx if need_x0 < self.tx0 else 0))
+            y0 = min(self.ty0, need_y0 - (gy if need_y0 < self.ty0 else 0))
+            x1 = max(cur_x1, need_x1 + (gx if need_x1 > cur_x1 else 0))
+            y1 = max(cur_y1, need_y1 + (gy if need_y1 > cur_y1 else 0))
+        new = np.full((self.n, y1 - y0, x1 - x0), -1, dtype=np.int32)
+        if not empty:
+            new[:, self.ty0 - y0 : self.ty0 - y0 + TY, self.tx0 - x0 : self.tx0 - x0 + TX] = self.table
+        self.table = new
+        self.tx0, self.ty0 = int(x0), int(y0)
+        del T
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        """World box ``(xmin, ymin, xmax, ymax)`` covered by the tables."""
+        s = self.T * self.resolution
+        _, TY, TX = self.table.shape
+        return (self.tx0 * s, self.ty0 * s, (self.tx0 + TX) * s, (self.ty0 + TY) * s)
+
+    # -------------------------------------------------------------------------------- updates
+    def insert(
+        self,
+        laser_poses: ArrayLike,
+        ranges: ArrayLike,
+        angles: ArrayLike,
+        is_hit: ArrayLike,
+        particles: ArrayLike | None = None,
+    ) -> None:
+        """Insert one scan into the maps of some particles.
+
+        Parameters
+        ----------
+        laser_poses : array_like, shape (P, 3)
+            Laser pose in the world for each particle in ``particles``.
+        ranges : array_like, shape (B,)
+            Beam lengths to trace (already capped at the usable range).
+        angles : array_like, shape (B,)
+            Beam angles in the laser frame.
+        is_hit : array_like of bool, shape (B,)
+            Whether a beam ends on an obstacle; otherwise it only clears the cells up to its end.
+        particles : array_like of int, shape (P,), optional
+            Which particles (default all, ``P = N``).
+        """
+        lp = np.ascontiguousarray(laser_poses, dtype=np.float64)
+        r = np.ascontiguousarray(ranges, dtype=np.float64)
+        a = np.ascontiguousarray(angles, dtype=np.float64)
+        hit = np.ascontiguousarray(is_hit, dtype=np.bool_)
+        idx = (
+            np.arange(self.n, dtype=np.int64)
+            if particles is None
+            else np.ascontiguousarray(particles, dtype=np.int64)
+        )
+        if idx.ndim != 1 or (idx.size and (idx.min() < 0 or idx.max() >= self.n)):
+            raise ValueError(f"particles: expected indices in [0, {self.n}), got {idx}")
+        if lp.shape != (idx.shape[0], 3):
+            raise ValueError(f"laser_poses: expected shape ({idx.shape[0]}, 3), got {lp.shape}")
+        if r.ndim != 1 or a.shape != r.shape or hit.shape != r.shape:
+            raise ValueError(
+                f"ranges {r.shape}, angles {a.shape} and is_hit {hit.shape} must all have shape (B,)"
+            )
+        if not (np.all(np.isfinite(r)) and np.all(r >= 0) and np.all(np.isfinite(lp))):
+            raise ValueError("ranges must be finite and >= 0, laser_poses finite")
+        th = lp[:, 2:3] + a[None, :]
+        ex = lp[:, 0:1] + r[None, :] * np.cos(th)
+        ey = lp[:, 1:2] + r[None, :] * np.sin(th)
+        if ex.size:
+            self.ensure_extent(
+                float(min(ex.min(), lp[:, 0].min())),
+                float(min(ey.min(), lp[:, 1].min())),
+                float(max(ex.max(), lp[:, 0].max())),
+                float(max(ey.max(), lp[:, 1].max())),
+            )
+        # tiles one particle may need: those of the scan's bounding box (plus the field margin)
+        span = (self.radius + 2) * self.resolution
+        w = (ex.max(axis=1) - ex.min(axis=1)).max(initial=0.0) + 2 * span if ex.size else 0.0
+        h = (ey.max(axis=1) - ey.min(axis=1)).max(initial=0.0) + 2 * span if ey.size else 0.0
+        ts = self.T * self.resolution
+        need = int((math.ceil(w / ts) + 1) * (math.ceil(h / ts) + 1))
+        start = 0
+        while True:
+            start = _insert_many(
+                self.table, idx, start, self.tx0, self.ty0, self.bits, self.inv_res, self.hits, self.visits,
+                self.mean, self.near, self.refs, self.free, self.meta, np.ascontiguousarray(lp[:, :2]),
+                ex, ey, hit, self.occ_thresh, self.radius, need,
+            )  # fmt: skip
+            if start < 0:
+                break
+            self._grow_pool(need)
+
+    def resample(self, indices: ArrayLike) -> None:
+        """Replace the maps by those of ``indices (N,)`` (ancestors after resampling); no tile is copied."""
+        idx = np.ascontiguousarray(indices, dtype=np.int64)
+        if idx.shape != (self.n,):
+            raise ValueError(f"indices: expected shape ({self.n},), got {idx.shape}")
+        if idx.size and (idx.min() < 0 or idx.max() >= self.n):
+            raise ValueError(f"indices: expected values in [0, {self.n})")
+        if np.array_equal(idx, np.arange(self.n)):
+            return
+        self.table = _resample_tables(self.table, idx, self.refs, self.free, self.meta)
+
+    # -------------------------------------------------------------------------------- reading
+    def stats(self) -> MapStats:
+        """Tile counts (live, shared, referenced) and pool figures."""
+        refs_t = self.table[self.table >= 0]
+        live = int(np.count_nonzero(self.refs[: int(self.meta[1])] > 0))
+        shared = int(np.count_nonzero(self.refs[: int(self.meta[1])] > 1))
+        return MapStats(
+            live_tiles=live,
+            table_refs=int(refs_t.size),
+            shared_tiles=shared,
+            capacity=self.capacity,
+            high_water=int(self.meta[1]),
+            tile_bytes=self.tile_bytes,
+            copies=int(self.meta[2]),
+            allocations=int(self.meta[3]),
+        )
+
+    def tile_ids(self, particle: int) -> NDArray[np.int32]:
+        """Tile ids of one particle's map, ``(TY, TX)`` (-1 where unobserved); a copy."""
+        self._check_particle(particle)
+        return self.table[particle].copy()
+
+    def _check_particle(self, particle: int) -> int:
+        if isinstance(particle, bool) or not isinstance(particle, int | np.integer) or not 0 <= particle < self.n:
+            raise ValueError(f"particle: expected an integer in [0, {self.n}), got {particle!r}")
+        return int(particle)
+
+    def counts(self, particle: int) -> tuple[NDArray[np.uint16], NDArray[np.uint16], tuple[float, float]]:
+        """Dense ``hits`` and ``visits`` ``(H, W)`` (row = y) of one particle's observed tiles.
+
+        Returns
+        -------
+        hits, visits : ndarray of uint16, shape (H, W)
+        origin : (float, float)
+            World position of the outer corner of cell ``[0, 0]``.
+        """
+        h, v, _m, origin = self._dense(particle)
+        return h, v, origin
+
+    def _dense(self, particle: int):
+        p = self._check_particle(particle)
+        tab = self.table[p]
+        ys, xs = np.nonzero(tab >= 0)
+        s = self.T * self.resolution
+        if ys.size == 0:
+            z = np.zeros((0, 0), dtype=np.uint16)
+            return z, z.copy(), np.zeros((0, 0, 2), dtype=np.int8), (self.tx0 * s, self.ty0 * s)
+        y_lo, y_hi, x_lo, x_hi = int(ys.min()), int(ys.max()) + 1, int(xs.min()), int(xs.max()) + 1
+        h, v, m = _dense(self.table, p, self.bits, self.hits, self.visits, self.mean, y_lo, y_hi, x_lo, x_hi)
+        origin = ((self.tx0 + x_lo) * s, (self.ty0 + y_lo) * s)
+        return h, v, m, origin
+
+    def probability(self, particle: int) -> tuple[NDArray[np.float32], tuple[float, float]]:
+        """Occupancy frequency ``hits / visits`` ``(H, W)`` of one particle's map (NaN where unknown)."""
+        h, v, origin = self.counts(particle)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            p = np.where(v > 0, h.astype(np.float32) / np.maximum(v, 1).astype(np.float32), np.nan)
+        return p.astype(np.float32), origin
+
+    def occupied(self, particle: int) -> tuple[NDArray[np.bool_], tuple[float, float]]:
+        """Occupied cells ``(H, W)`` of one particle's map (the matcher's definition)."""
+        h, v, origin = self.counts(particle)
+        occ = (h > 0) & (h.astype(np.float64) >= self.occ_thresh * v.astype(np.float64))
+        return occ, origin
+
+    def hit_points(self, particle: int) -> NDArray[np.float64]:
+        """Mean hit points ``(K, 2)`` of the occupied cells of one particle's map (world frame)."""
+        h, v, m, origin = self._dense(particle)
+        occ = (h > 0) & (h.astype(np.float64) >= self.occ_thresh * v.astype(np.float64))
+        iy, ix = np.nonzero(occ)
+        x = origin[0] + (ix + 0.5 + m[iy, ix, 0] / MEAN_SCALE) * self.resolution
+        y = origin[1] + (iy + 0.5 + m[iy, ix, 1] / MEAN_SCALE) * self.resolution
+        return np.stack([x, y], axis=1)
+
+    def near_field(self, particle: int) -> tuple[NDArray[np.int8], tuple[float, float]]:
+        """The nearest-occupied offsets ``(H, W, 2)`` of one particle's observed tiles (``NEAR_NONE``
+        in ``[..., 0]`` where none is within the radius or the tile is unobserved)."""
+        p = self._check_particle(particle)
+        tab = self.table[p]
+        ys, xs = np.nonzero(tab >= 0)
+        s = self.T * self.resolution
+        if ys.size == 0:
+            return np.zeros((0, 0, 2), dtype=np.int8), (self.tx0 * s, self.ty0 * s)
+        y_lo, y_hi, x_lo, x_hi = int(ys.min()), int(ys.max()) + 1, int(xs.min()), int(xs.max()) + 1
+        T = self.T
+        out = np.zeros(((y_hi - y_lo) * T, (x_hi - x_lo) * T, 2), dtype=np.int8)
+        out[..., 0] = NEAR_NONE
+        for ty, tx in zip(ys, xs):
+            t = tab[ty, tx]
+            out[(ty - y_lo) * T : (ty - y_lo + 1) * T, (tx - x_lo) * T : (tx - x_lo + 1) * T] = self.near[t]
+        return out, ((self.tx0 + x_lo) * s, (self.ty0 + y_lo) * s)
