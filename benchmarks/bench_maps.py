@@ -11,9 +11,11 @@ Figures (all on one core):
   walk; ``index_build_s``: cost of the index).
 * ``insert_scans_per_s``: :meth:`OccupancyGrid.insert_scan` of 360-beam scans (ranges up to
   30 m, cast in the office from random free poses) one call per scan into a 40 m x 30 m grid;
-  ``insert_scans_per_s_growing``: the same starting from a 10 m x 10 m grid that grows.
+  ``insert_scans_per_s_growing``: the same starting from a 10 m x 10 m grid that grows;
+  ``insert_scans_per_s_uniform_0_30m``: a stress case with every range uniform in [0, 30) m.
 
-Each figure is the best of several repeats (wall clock), to be robust to other processes.
+Each figure is the best of several repeats (wall clock); the ``_cpu`` figures divide by the
+thread's CPU time instead, which other processes on a shared machine disturb less.
 """
 
 from __future__ import annotations
@@ -75,12 +77,17 @@ def free_poses(occupied: np.ndarray, origin: np.ndarray, resolution: float, n: i
     return np.column_stack([xy, rng.uniform(-np.pi, np.pi, n)])
 
 
-def _best(f, repeats: int) -> float:
-    best = np.inf
+def _best(f, repeats: int, cpu: list | None = None) -> float:
+    """Best wall-clock time of ``repeats`` calls; the best thread CPU time is appended to ``cpu``."""
+    best = best_cpu = np.inf
     for _ in range(repeats):
+        c0 = time.thread_time()
         t0 = time.perf_counter()
         f()
         best = min(best, time.perf_counter() - t0)
+        best_cpu = min(best_cpu, time.thread_time() - c0)
+    if cpu is not None:
+        cpu.append(best_cpu)
     return best
 
 
@@ -98,7 +105,8 @@ def run(repeats: int = 5) -> dict:
     cast_rays(occ, origin, res, poses[:4], angles, max_range, index=index)
     cast_rays(occ, origin, res, poses[:4], angles, max_range)
     t_index = _best(lambda: free_square_index(occ), repeats)
-    t_cast = _best(lambda: cast_rays(occ, origin, res, poses, angles, max_range, index=index), repeats)
+    cpu: list = []
+    t_cast = _best(lambda: cast_rays(occ, origin, res, poses, angles, max_range, index=index), repeats, cpu)
     few = poses[:200]
     t_plain = _best(lambda: cast_rays(occ, origin, res, few, angles, max_range), repeats)
     ranges = cast_rays(occ, origin, res, poses, angles, max_range, index=index)
@@ -115,8 +123,16 @@ def run(repeats: int = 5) -> dict:
 
     warm = OccupancyGrid.empty(4.0, 4.0, res)
     warm.insert_scan(scan_poses[0], scans[0], angles, max_range)  # compile
-    t_insert = _best(lambda: insert(OccupancyGrid.empty(40.0, 30.0, res, origin=origin)), repeats)
+    t_insert = _best(lambda: insert(OccupancyGrid.empty(40.0, 30.0, res, origin=origin)), repeats, cpu)
     t_grow = _best(lambda: insert(OccupancyGrid.empty(10.0, 10.0, res, origin=(15.0, 10.0))), repeats)
+    # stress case, not an office: every beam uniformly long in [0, 30) m (about 5x the office's cells)
+    long_scans = rng.uniform(0.0, max_range, (200, angles.size))
+
+    def insert_long(grid):
+        for k in range(200):
+            grid.insert_scan(scan_poses[k], long_scans[k], angles, max_range)
+
+    t_long = _best(lambda: insert_long(OccupancyGrid.empty(70.0, 70.0, res, origin=(-15.0, -20.0))), 2)
 
     return {
         "grid_cells": [int(occ.shape[0]), int(occ.shape[1])],
@@ -124,10 +140,13 @@ def run(repeats: int = 5) -> dict:
         "max_range_m": max_range,
         "mean_range_m": float(ranges.mean()),
         "cast_rays_per_s": n_rays / t_cast,
+        "cast_rays_per_s_cpu": n_rays / cpu[0],
         "cast_rays_per_s_no_index": few.shape[0] * angles.size / t_plain,
         "index_build_s": t_index,
         "insert_scans_per_s": n_scans / t_insert,
+        "insert_scans_per_s_cpu": n_scans / cpu[1],
         "insert_scans_per_s_growing": n_scans / t_grow,
+        "insert_scans_per_s_uniform_0_30m": 200 / t_long,
         "beams_per_scan": int(angles.size),
     }
 
@@ -135,6 +154,6 @@ def run(repeats: int = 5) -> dict:
 if __name__ == "__main__":
     for key, value in run().items():
         if isinstance(value, float):
-            print(f"{key:28s} {value:,.4g}")
+            print(f"{key:34s} {value:,.4g}")
         else:
-            print(f"{key:28s} {value}")
+            print(f"{key:34s} {value}")

@@ -7,12 +7,20 @@
 
 from __future__ import annotations
 
-import shutil
 import sys
 import tempfile
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+
+
+def shrink(src: Path, dst: Path, max_side: int = 1000, colors: int = 64) -> None:
+    """Copy a picture at most ``max_side`` pixels on a side, palette-quantized (small files for git)."""
+    from PIL import Image
+
+    im = Image.open(src).convert("RGB")
+    im.thumbnail((max_side, max_side), Image.Resampling.LANCZOS)
+    im.quantize(colors=colors).save(dst, optimize=True)
 
 
 def main() -> int:
@@ -21,7 +29,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "demo"
         cli(["demo", "--out", str(out), "--quiet"])
-        shutil.copy(out / "demo.png", HERE / "demo_office.png")
+        shrink(out / "demo.png", HERE / "demo_office.png", max_side=1400, colors=128)
         if "--demo-only" in sys.argv:
             return 0
         from pfslam.datasets.laserlogs import semi_real
@@ -50,7 +58,7 @@ def main() -> int:
                     "5",
                 ]
             )
-            shutil.copy(o / "map.png", HERE / "maps" / f"{name}.png")
+            shrink(o / "map.png", HERE / "maps" / f"{name}.png")
             print(f"{site}: docs/maps/{name}.png")
     return 0
 

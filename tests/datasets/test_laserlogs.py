@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from scipy.spatial import cKDTree
 
 from pfslam.datasets import registry
-from pfslam.datasets.carmen import ReadStats
+from pfslam.datasets.carmen import ReadStats, iter_carmen
 from pfslam.datasets.errors import DataFormatError, DataFormatWarning, DatasetNotFound
 from pfslam.datasets.laserlogs import (
     DPSLAM_MAX_RANGE,
@@ -89,15 +89,27 @@ def test_beams_and_max_range(dataset_path, name):
 
 
 def test_semi_real_laser_offsets(dataset_path):
-    """README: robot_frontlaser_offset is -0.04 m on Freiburg 079/101/campus, 0 elsewhere."""
+    """README: robot_frontlaser_offset is -0.04 m on Freiburg 079/101/campus, 0 elsewhere, but the FLASER
+    pose *is* the laser pose (both pose fields equal): the offset stays in params, the record's is 0."""
     for name, off in [
         ("semi/fr079", -0.04),
         ("semi/fr101", -0.04),
         ("semi/fr-campus", -0.04),
-        ("semi/intel", 0.0),
+        ("semi/intel", None),
     ]:
-        scans, _, _ = _scans(dataset_path, name)
-        np.testing.assert_allclose(scans[0].laser_offset, [off, 0, 0], atol=1e-15)
+        params: dict[str, str] = {}
+        first = next(
+            s
+            for s in iter_carmen(dataset_path(registry.get(name).path), params=params)
+            if isinstance(s, LaserScan)
+        )
+        scans = [first]
+        np.testing.assert_allclose(scans[0].laser_offset, [0, 0, 0], atol=1e-15)
+        np.testing.assert_array_equal(scans[0].laser_pose, scans[0].odom_pose)
+        if off is None:
+            assert "robot_frontlaser_offset" not in params or float(params["robot_frontlaser_offset"]) == 0.0
+        else:
+            assert float(params["robot_frontlaser_offset"]) == off
 
 
 def test_semi_real_timestamps_increase_and_fake_clock(dataset_path):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 from .common import add_common, prepare_out, write_summary
+from .main import InputError
 
 
 def register(sub) -> None:
@@ -29,7 +30,10 @@ def run(args) -> int:
 
     out = prepare_out(args.out)
     t0 = time.perf_counter()
-    world = make_office(args.seed, width=args.width, height=args.height)
+    try:
+        world = make_office(args.seed, width=args.width, height=args.height)
+    except ValueError as exc:
+        raise InputError(str(exc)) from exc
     result = simulate(
         args.seed, world=world, n_loops=args.loops, people=args.people, landmarks=args.landmarks
     )

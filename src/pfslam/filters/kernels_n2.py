@@ -143,7 +143,12 @@ def _exp_le0(x):  # pragma: no cover - compiled
         + r
         * (
             0.5
-            + r * (_E3 + r * (_E4 + r * (_E5 + r * (_E6 + r * (_E7 + r * (_E8 + r * (_E9 + r * (_E10 + r * _E11))))))))
+            + r
+            * (
+                _E3
+                + r
+                * (_E4 + r * (_E5 + r * (_E6 + r * (_E7 + r * (_E8 + r * (_E9 + r * (_E10 + r * _E11)))))))
+            )
         )
     )
     v = p * _bits_to_f64((np.int64(kf) + 1023) << 52)
@@ -442,7 +447,12 @@ def _interp_constants(p: int) -> tuple[float, float]:
 
 
 def _check_order(order: Any, name: str) -> int:
-    if isinstance(order, bool) or not isinstance(order, int | np.integer) or order % 2 or not 4 <= order <= 16:
+    if (
+        isinstance(order, bool)
+        or not isinstance(order, int | np.integer)
+        or order % 2
+        or not 4 <= order <= 16
+    ):
         raise ValueError(f"{name}: order must be an even integer in [4, 16], got {order!r}")
     return int(order)
 
@@ -764,7 +774,9 @@ def log_kernel_matrix_sum(log_k: ArrayLike, log_w: ArrayLike) -> Array:
     lk = np.asarray(log_k, dtype=np.float64)
     lw = np.asarray(log_w, dtype=np.float64)
     if lk.ndim != 2 or lw.shape != (lk.shape[1],):
-        raise ValueError(f"log_kernel_matrix_sum: need log_k (n, M) and log_w (M,), got {lk.shape}, {lw.shape}")
+        raise ValueError(
+            f"log_kernel_matrix_sum: need log_k (n, M) and log_w (M,), got {lk.shape}, {lw.shape}"
+        )
     a = lk + lw[None, :]
     if np.isnan(a).any():
         raise ValueError("log_kernel_matrix_sum: NaN in log_k + log_w")
@@ -820,7 +832,9 @@ def callable_log_kernel_sum(
         i1 = min(x.shape[0], i0 + nb)
         lk = np.asarray(logpdf(x[i0:i1, None], src), dtype=np.float64)
         if lk.shape != (i1 - i0, m):
-            raise ValueError(f"callable_log_kernel_sum: logpdf returned shape {lk.shape}, expected {(i1 - i0, m)}")
+            raise ValueError(
+                f"callable_log_kernel_sum: logpdf returned shape {lk.shape}, expected {(i1 - i0, m)}"
+            )
         out[i0:i1] = log_kernel_matrix_sum(lk, lw)
     return out
 
@@ -853,6 +867,7 @@ class GaussianKernel:
         self.cov = c.reshape(1, 1) if c.ndim == 0 else c
         self.chol = _chol(self.cov, d, "GaussianKernel")
         self.log_norm = -0.5 * d * _LOG_2PI - float(np.log(np.diag(self.chol)).sum())
+        self._chol_inv = scipy.linalg.solve_triangular(self.chol, np.eye(d), lower=True)
 
     @property
     def M(self) -> int:
@@ -871,8 +886,11 @@ class GaussianKernel:
         return self.means[ii] + z @ self.chol.T
 
     def _maha(self, r: Array) -> Array:
-        sol = scipy.linalg.solve_triangular(self.chol, r.reshape(-1, self.dim).T, lower=True)
-        return (sol * sol).sum(axis=0).reshape(r.shape[:-1])
+        if self.dim == 1:
+            z = r[..., 0] * self._chol_inv[0, 0]
+            return z * z
+        z = r @ self._chol_inv.T
+        return (z * z).sum(axis=-1)
 
     def log_pdf(self, x: ArrayLike, idx: ArrayLike) -> Array:
         """``log k(x_i | idx_i)``: ``x (N, d), idx (N,) -> (N,)``."""
@@ -998,7 +1016,9 @@ class NjitKernel:
         """``log k(x_i | idx_i)``: ``(N,)``."""
         xx = _as_points(x, "NjitKernel.log_pdf: x")
         ii = np.asarray(idx, dtype=np.int64)
-        return np.array([self.logk.py_func(xx[i], self.sources[ii[i]], self.params) for i in range(xx.shape[0])])
+        return np.array(
+            [self.logk.py_func(xx[i], self.sources[ii[i]], self.params) for i in range(xx.shape[0])]
+        )
 
     def log_pdf_pairs(self, x: ArrayLike) -> Array:
         """``log k(x_i | j)`` for all pairs: ``(n, M)`` (slow: Python loop; for tests and small sets)."""

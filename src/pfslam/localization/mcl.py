@@ -91,6 +91,9 @@ class MCLState:
     n_steps, n_updates, n_resamples, n_injected, n_odom_jumps, n_empty_scans, since_resample : int
         Counters: scans seen, filter updates, resamplings, random particles injected, odometry jumps
         discarded, updates with no usable beam, updates since the last resampling.
+    age : ndarray of int64, shape (N,), or None
+        Updates each particle's lineage has survived since it was injected as a random pose (``None``:
+        no particle was ever injected).
     """
 
     particles: Array
@@ -111,6 +114,7 @@ class MCLState:
     n_odom_jumps: int = 0
     n_empty_scans: int = 0
     since_resample: int = 0
+    age: NDArray[np.int64] | None = None
 
     def __post_init__(self) -> None:
         p = self.particles
@@ -118,6 +122,8 @@ class MCLState:
             raise ValueError(f"MCLState: particles must have shape (N, 3) with N >= 1, got {p.shape}")
         if self.logw.shape != (p.shape[0],):
             raise ValueError(f"MCLState: logw must have shape ({p.shape[0]},), got {self.logw.shape}")
+        if self.age is not None and self.age.shape != (p.shape[0],):
+            raise ValueError(f"MCLState: age must have shape ({p.shape[0]},), got {self.age.shape}")
 
     @property
     def n(self) -> int:
@@ -210,6 +216,13 @@ class MCL:
         ``pfslam.models.LikelihoodFieldModel`` / ``BeamModel`` (fused kernels), a
         :class:`~pfslam.localization.sensors.FieldParams` / ``BeamParams``, or any object with
         ``log_likelihood(grid, laser_poses (N, 3), z (B,), angles (B,)) -> (N,)``.
+    coarse_sensor_model : optional
+        A smoother model of the same kind (e.g. the likelihood field with a larger ``sigma_hit``) used
+        instead of ``sensor_model`` while the belief is not converged or random particles were just
+        injected: a sparse particle set (global localization, recovery) needs a likelihood smoothed to
+        its particle spacing, or a particle near the true pose scores worse than a well-aligned wrong
+        one (Pfaff, Burgard & Fox, "Robust Monte-Carlo localization using adaptive likelihood models",
+        EUROS 2006).  The fine model takes over once the estimate has converged.
     n_particles : int
         Number of particles without KLD sampling (and the initial number with it when not given).
     kld : KLDConfig or None
@@ -230,6 +243,12 @@ class MCL:
         most sensitive to heading errors and are often outside the map.
     likelihood_power : float
         Exponent ``beta`` in ``(0, 1]`` applied to the scan log-likelihood.
+    min_ess : float
+        While the belief is not converged (or the coarse model is in use) the scan log-likelihood is
+        tempered, ``l -> beta l`` with the largest ``beta <= likelihood_power`` that keeps the effective
+        sample size at ``min_ess * N`` or more (bisection on ``beta``), so that a sparse particle set
+        keeps several hypotheses for more than one scan instead of collapsing on the first plausible
+        one (tempering as in annealed importance sampling / SMC samplers).  0 disables.
     resampler : str or callable
         ``pfslam.filters.resampling`` name (``"systematic"`` ...) or ``(W, M, rng) -> idx``.
     resample_ess : float
@@ -245,6 +264,17 @@ class MCL:
         falls below ``(1 - tau)`` times the long-term one (``tau = 0`` is Table 8.3).
     inject_reset : bool
         After an injection reset ``w_fast = w_slow`` (no repeated bursts from one drop), as AMCL does.
+    kidnap_prior : float or None
+        ``None``: injected particles weigh as much as the others (Table 8.3).  A probability ``eps``:
+        the prediction is the mixture ``(1 - eps) motion + eps uniform`` sampled with the fraction
+        ``f = p_inject`` of random poses, so random particles get the importance weight ``eps / f``
+        and the others ``(1 - eps) / (1 - f)``; a random pose then takes over only when it explains
+        the scan better by ``log(f / eps)`` nats -- a kidnapping does, a noisy scan does not.
+    inject_confirm : int
+        For this many updates after its injection a random particle (and its copies) may at most tie
+        the best tracked particle in weight: one scan that happens to fit a random place better (a
+        person in front of the laser, a reference-less corner) cannot wipe out the tracked cloud; a
+        kidnapping, whose evidence repeats scan after scan, takes over one update later.  0 disables.
     inject_region : optional
         Where random particles go (see :func:`uniform_free_poses`); default all free space.
     extra_noise : sequence of (fraction, sigma_xy, sigma_theta), optional
@@ -269,6 +299,7 @@ class MCL:
         motion_model,
         sensor_model,
         *,
+        coarse_sensor_model=None,
         n_particles: int = 2000,
         kld: KLDConfig | None = None,
         laser_offset: ArrayLike | None = None,
@@ -279,6 +310,7 @@ class MCL:
         min_range: float = 0.0,
         range_limit: float | None = None,
         likelihood_power: float = 1.0,
+        min_ess: float = 0.0,
         resampler="systematic",
         resample_ess: float = 0.5,
         resample_interval: int = 0,
@@ -286,6 +318,8 @@ class MCL:
         alpha_fast: float = 0.1,
         inject_threshold: float = 0.0,
         inject_reset: bool = False,
+        kidnap_prior: float | None = None,
+        inject_confirm: int = 1,
         inject_region=None,
         extra_noise: Iterable[tuple[float, float, float]] | None = None,
         odom_jump: float | None = 3.0,
@@ -342,6 +376,9 @@ class MCL:
             raise ValueError(f"MCL: range_limit must be > min_range, got {range_limit}")
         self.range_limit = None if range_limit is None else float(range_limit)
         self.likelihood_power = float(likelihood_power)
+        if not 0 <= min_ess < 1:
+            raise ValueError(f"MCL: min_ess must be in [0, 1), got {min_ess}")
+        self.min_ess = float(min_ess)
         self.resampler_name = resampler if isinstance(resampler, str) else getattr(resampler, "__name__", "custom")
         self.resampler = get_resampler(resampler)
         self.resample_ess = float(resample_ess)
@@ -352,6 +389,12 @@ class MCL:
             raise ValueError(f"MCL: inject_threshold must be in [0, 1), got {inject_threshold}")
         self.inject_threshold = float(inject_threshold)
         self.inject_reset = bool(inject_reset)
+        if kidnap_prior is not None and not 0 < kidnap_prior < 1:
+            raise ValueError(f"MCL: kidnap_prior must be in (0, 1) or None, got {kidnap_prior}")
+        self.kidnap_prior = None if kidnap_prior is None else float(kidnap_prior)
+        if inject_confirm < 0:
+            raise ValueError(f"MCL: inject_confirm must be >= 0, got {inject_confirm}")
+        self.inject_confirm = int(inject_confirm)
         self.inject_region = inject_region
         self._inject_cells = (
             self.view.free_cells if inject_region is None
@@ -367,16 +410,25 @@ class MCL:
         # back ends
         if not hasattr(motion_model, "sample"):
             raise TypeError(f"motion model {type(motion_model).__name__} has no sample(poses, u, rng)")
-        fp = field_params_of(sensor_model)
-        bp = beam_params_of(sensor_model) if fp is None else None
-        if fp is not None:
-            self.weigher = FieldWeigher(self.view, fp)
-        elif bp is not None:
-            self.weigher = BeamWeigher(self.view, bp)
-        else:
-            self.weigher = GenericWeigher(grid, sensor_model)
+        self.weigher = self._make_weigher(grid, sensor_model)
+        self.coarse_sensor_model = coarse_sensor_model
+        self.coarse_weigher = None
+        if coarse_sensor_model is not None:
+            self.coarse_weigher = self._make_weigher(grid, coarse_sensor_model)
+            if self.coarse_weigher.kind != self.weigher.kind:
+                raise ValueError(f"MCL: coarse_sensor_model must be of the same kind as the sensor model "
+                                 f"({self.weigher.kind}), got {self.coarse_weigher.kind}")
 
     # ------------------------------------------------------------------------------- helpers
+
+    def _make_weigher(self, grid, model):
+        fp = field_params_of(model)
+        if fp is not None:
+            return FieldWeigher(self.view, fp)
+        bp = beam_params_of(model)
+        if bp is not None:
+            return BeamWeigher(self.view, bp)
+        return GenericWeigher(grid, model)
 
     @staticmethod
     def _pose3(p: ArrayLike, name: str) -> Array:
@@ -550,12 +602,24 @@ class MCL:
         logw = state.logw
         w_slow, w_fast = state.w_slow, state.w_fast
         n_empty = state.n_empty_scans
+        coarse = False
         if nb == 0:
             n_empty += 1
         else:
-            ll = self.weigher.loglik(particles, self._offset(scan), r, a, zmax)
+            coarse = self.coarse_weigher is not None and (not state.converged or state.p_inject > 0)
+            weigher = self.coarse_weigher if coarse else self.weigher
+            ll = weigher.loglik(particles, self._offset(scan), r, a, zmax)
             ll = np.where(np.isnan(ll), -np.inf, ll)
-            new_logw = logw + self.likelihood_power * ll
+            beta = self.likelihood_power
+            if self.min_ess > 0 and (coarse or (self.coarse_weigher is None and not state.converged)):
+                beta = min(beta, _temper(logw, ll, self.min_ess * state.n))
+            new_logw = logw + beta * ll
+            if state.age is not None and self.inject_confirm > 0:
+                young = state.age < self.inject_confirm
+                if young.any() and not young.all():
+                    cap = float(new_logw[~young].max())
+                    if math.isfinite(cap):
+                        new_logw = np.where(young, np.minimum(new_logw, cap), new_logw)
             if np.isfinite(new_logw).any():  # else every particle is impossible: keep the prediction
                 logw = new_logw
                 if self.alpha_fast > 0:
@@ -585,9 +649,21 @@ class MCL:
         )
         n_res = state.n_resamples
         n_inj = state.n_injected
+        age = None if state.age is None else state.age + 1
         if do_resample:
-            particles, n_new_inj = self._resample(particles, w, p_inject, rng)
-            logw = np.full(particles.shape[0], -math.log(particles.shape[0]))
+            particles, injected, parent = self._resample(particles, w, p_inject, rng)
+            if age is not None or injected.any():
+                age = np.where(injected, 0, (np.full(state.n, 1 << 40, dtype=np.int64) if age is None else age)[
+                    np.where(injected, 0, parent)])
+            n_new_inj = int(injected.sum())
+            logw = np.zeros(particles.shape[0])
+            if n_new_inj and self.kidnap_prior is not None:
+                # mixture prior (1 - eps) motion + eps uniform, sampled with fraction f = p_inject
+                f = n_new_inj / particles.shape[0]
+                eps = self.kidnap_prior
+                logw[injected] = math.log(eps / f)
+                logw[~injected] = math.log((1.0 - eps) / (1.0 - f)) if f < 1 else 0.0
+            logw -= _logsumexp(logw)
             n_res += 1
             n_inj += n_new_inj
             since = 0
@@ -615,10 +691,11 @@ class MCL:
             n_odom_jumps=n_jumps,
             n_empty_scans=n_empty,
             since_resample=since,
+            age=age,
         )
         est = replace(est, updated=True, n_particles=state.n,
                       extra={"timings": timings, "ess": ess, "beams": nb, "p_inject": p_inject,
-                             "resampled": bool(do_resample)})
+                             "resampled": bool(do_resample), "coarse": coarse})
         return new, est
 
     def fit(self, pose: ArrayLike, scan: LaserScan, *, beams=None) -> float:
@@ -634,17 +711,25 @@ class MCL:
         lp = self.weigher.per_beam(self._pose3(pose, "fit: pose"), self._offset(scan), r, a, zmax)
         return float(np.mean(np.exp(np.minimum(lp, 700.0))))
 
-    def _resample(self, particles: Array, w: Array, p_inject: float, rng: np.random.Generator) -> tuple[Array, int]:
-        """Resample (KLD or fixed count), replacing draws by random poses with probability ``p_inject``."""
+    def _resample(self, particles: Array, w: Array, p_inject: float,
+                  rng: np.random.Generator) -> tuple[Array, NDArray[np.bool_]]:
+        """Resample (KLD or fixed count), replacing draws by random poses with probability ``p_inject``.
+
+        Returns the new particles ``(M, 3)``, which of them are random poses ``(M,)`` and the index
+        of the parent of each other one ``(M,)`` (0 for random poses).
+        """
         view = self.view
         if self.kld is None:
             n = self.n_particles
             n_inj = int(rng.binomial(n, p_inject)) if p_inject > 0 else 0
             idx = self.resampler(w, n - n_inj, rng)
+            mask = np.zeros(n, dtype=bool)
             if n_inj == 0:
-                return np.ascontiguousarray(particles[idx]), 0
+                return np.ascontiguousarray(particles[idx]), mask, idx
             rand = uniform_free_poses(view, n_inj, rng, cells=self._inject_cells)
-            return np.ascontiguousarray(np.concatenate([particles[idx], rand])), n_inj
+            mask[n - n_inj:] = True
+            parent = np.concatenate([idx, np.zeros(n_inj, dtype=np.int64)])
+            return np.ascontiguousarray(np.concatenate([particles[idx], rand])), mask, parent
         k = self.kld
         n_max = int(k.n_max)
         u_pick = rng.random(n_max)
@@ -673,11 +758,15 @@ class MCL:
             out[~inj] = particles[choice[~inj]]
             if n_inj:
                 out[inj] = pool[pool_pos[-choice[inj] - 1]]
-            return out, n_inj
+            return out, inj, np.where(inj, 0, choice)
         idx = self.resampler(w, m - n_inj, rng)
+        mask = np.zeros(m, dtype=bool)
         if n_inj == 0:
-            return np.ascontiguousarray(particles[idx]), 0
-        return np.ascontiguousarray(np.concatenate([particles[idx], pool[pool_pos[-choice[inj] - 1]]])), n_inj
+            return np.ascontiguousarray(particles[idx]), mask, idx
+        mask[m - n_inj:] = True
+        parent = np.concatenate([idx, np.zeros(n_inj, dtype=np.int64)])
+        return (np.ascontiguousarray(np.concatenate([particles[idx], pool[pool_pos[-choice[inj] - 1]]])), mask,
+                parent)
 
     # ------------------------------------------------------------------------------------- run
 
@@ -764,6 +853,37 @@ class MCL:
             timings=timings,
             lines=np.asarray(lines, dtype=np.int64),
         )
+
+
+def _ess_of(logw: Array) -> float:
+    m = float(logw.max())
+    if not math.isfinite(m):
+        return 0.0
+    w = np.exp(logw - m)
+    return float(w.sum() ** 2 / np.dot(w, w))
+
+
+def _temper(logw: Array, ll: Array, target: float, iters: int = 30) -> float:
+    """Largest ``beta`` in ``(0, 1]`` with ``ESS(logw + beta ll) >= target`` (bisection; ESS falls with beta)."""
+    ok = np.isfinite(ll) & np.isfinite(logw)
+    if ok.sum() < 2:
+        return 1.0
+    lw, l = logw[ok], ll[ok]
+    if _ess_of(lw + l) >= target:
+        return 1.0
+    lo, hi = 0.0, 1.0
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        if _ess_of(lw + mid * l) >= target:
+            lo = mid
+        else:
+            hi = mid
+    return max(lo, 1e-6)
+
+
+def _logsumexp(a: Array) -> float:
+    m = float(a.max())
+    return m + math.log(float(np.exp(a - m).sum()))
 
 
 def _region(view: MapView, region):

@@ -62,19 +62,25 @@ class MapView:
         return self.occupied.shape  # type: ignore[return-value]
 
     @classmethod
-    def from_grid(cls, grid) -> MapView:
+    def from_grid(cls, grid, *, occupied_thresh: float | None = None, free_thresh: float | None = None) -> MapView:
         """Build the view of a :class:`pfslam.maps.OccupancyGrid` (or any object with ``resolution``,
-        ``origin``, ``occupied_mask()``, ``free_mask()`` and optionally ``distance_field()``)."""
+        ``origin``, ``occupied_mask()``, ``free_mask()`` and optionally ``distance_field()``).
+
+        ``occupied_thresh`` / ``free_thresh`` are passed to ``occupied_mask`` / ``free_mask`` (and the
+        distance field) when given; the grid's defaults otherwise.
+        """
         for name in ("resolution", "origin", "occupied_mask", "free_mask"):
             if not hasattr(grid, name):
                 raise TypeError(f"MapView.from_grid: the grid has no attribute {name!r}")
-        occ = np.ascontiguousarray(np.asarray(grid.occupied_mask(), dtype=bool))
-        free = np.ascontiguousarray(np.asarray(grid.free_mask(), dtype=bool))
+        okw = {} if occupied_thresh is None else {"thresh": float(occupied_thresh)}
+        fkw = {} if free_thresh is None else {"thresh": float(free_thresh)}
+        occ = np.ascontiguousarray(np.asarray(grid.occupied_mask(**okw), dtype=bool))
+        free = np.ascontiguousarray(np.asarray(grid.free_mask(**fkw), dtype=bool))
         if occ.ndim != 2 or free.shape != occ.shape:
             raise ValueError(f"MapView.from_grid: masks must be (H, W) of one shape, got {occ.shape}, {free.shape}")
         dist = None
         if hasattr(grid, "distance_field"):
-            dist = np.asarray(grid.distance_field(), dtype=np.float32)
+            dist = np.asarray(grid.distance_field(**okw), dtype=np.float32)
             if dist.shape != occ.shape:
                 dist = None
         res = float(grid.resolution)

@@ -306,7 +306,7 @@ def load_map(
     if mode == "raw":
         v = np.rint(c)
         known = v <= 100
-        with np.errstate(divide="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore"):
             lv = np.log(v) - np.log(100.0 - v)
         lo[known] = np.clip(lv[known], l_free, l_occ)
     else:

@@ -36,7 +36,7 @@ from scipy import ndimage, special
 
 from .raycast import _build_index, _free_u8, cast_rays
 
-__all__ = ["GROW_CHUNK", "MAP_L_FREE", "MAP_L_OCC", "OccupancyGrid"]
+__all__ = ["GROW_CHUNK", "MAP_L_FREE", "MAP_L_OCC", "MAX_CELLS", "OccupancyGrid"]
 
 #: Log odds given to occupied / free cells of a map that is known rather than estimated
 #: (:meth:`OccupancyGrid.from_occupancy`, :func:`pfslam.maps.load_map`).  Equal to the default clamp
@@ -46,6 +46,9 @@ MAP_L_FREE = -5.0
 
 #: Growing maps add whole chunks of this many cells on the side(s) where a scan reaches out.
 GROW_CHUNK = 64
+
+#: A grid never grows beyond this many cells (2**28: 1 GiB of log odds); such a scan is an error.
+MAX_CELLS = 2**28
 
 _INF = math.inf
 
@@ -689,6 +692,10 @@ class OccupancyGrid:
         top = -((H - 1 - iy1) // c) * c if iy1 >= H else 0
         if left == right == bottom == top == 0:
             return
+        if (H + bottom + top) * (W + left + right) > MAX_CELLS:
+            raise ValueError(f"insert_scan: the scan reaches cells {ix0}..{ix1} x {iy0}..{iy1}; growing the "
+                             f"{H} x {W} grid to cover them would exceed {MAX_CELLS} cells (check the poses "
+                             f"and max_range / max_insert_range)")
         lo = np.zeros((H + bottom + top, W + left + right), np.float32)
         lo[bottom:bottom + H, left:left + W] = self.log_odds
         self.log_odds = lo

@@ -12,11 +12,11 @@ stores, for every cell and for each of the four quadrants of ray directions, the
 the largest free square that has the cell at its near corner (a dynamic programme over the grid
 as in the maximal-square problem).  A ray in that quadrant cannot leave the square except
 through its two far faces, so it jumps straight to the far face it crosses first and enters the
-neighbouring cell there; with ``v = 1`` it takes one Amanatides-Woo step.  Hit distances are
-computed from the cell face the ray crosses, ``t = (face - origin) / direction``, so they do not
-depend on how many cells were skipped: with and without the index the results are equal bit for
-bit (barring a ray that passes within rounding error, ~1e-13 cells, of a cell corner, where the two
-walks may pick different, equally valid, neighbours).
+neighbouring cell there; with ``v = 1`` it takes one Amanatides-Woo step.  Every decision compares
+ray parameters of cell faces computed the same way, ``t = (face - origin) / direction`` (never
+accumulated), and the cell a jump lands in is settled by those same comparisons, so the walk with
+the index visits exactly the cells of the walk without it, also for rays through cell corners or
+along cell faces: the results are equal bit for bit, whatever the batch size.
 
 Conventions (``docs/design.md``): grid ``(H, W)`` indexed ``[iy, ix]``, ``origin`` the world position
 of the outer corner of cell ``(0, 0)``, poses ``(x, y, theta)`` in the world frame, beam angles
@@ -131,31 +131,36 @@ def free_square_index(occupied: ArrayLike) -> NDArray[np.uint8]:
 
 
 @njit(inline="always")
-def _advance(flat, W, H, gx, gy, dx, dy, px, py, idx, idy, tdx, tdy, tl, base, ix, iy, tmx, tmy):
-    """One move of a ray out of the free square anchored at its current cell ``(ix, iy)``.
+def _advance(v, W, H, gx, gy, dx, dy, px, py, idx, idy, tl, ix, iy, tmx, tmy, t):  # pragma: no cover
+    """One move of a ray out of the free square of side ``v`` anchored at its cell ``(ix, iy)``.
 
-    ``tmx``/``tmy`` are the ray parameters of the current cell's exit faces (Amanatides-Woo's
-    tMaxX/tMaxY).  Returns ``(state, ix, iy, tmx, tmy, axis)``: state 0 = moved into cell
-    ``(ix, iy)`` through an x (axis 1) or y (axis 2) face; 1 = the current cell is occupied;
-    2 = the ray ends (range or grid) before it reaches another cell.
+    ``v`` is the cell's index entry (0: occupied), read by the caller (an inlined function taking
+    the array may pay for reference counting on every call).  ``tmx``/``tmy`` are the ray
+    parameters of the current cell's exit faces (Amanatides-Woo's tMaxX/tMaxY) and ``t`` the one
+    at which the ray entered it.  Returns ``(state, ix, iy, tmx, tmy, t)``: state 0 = moved into
+    cell ``(ix, iy)``, entered at ``t``; 1 = the current cell is occupied; 2 = the ray ends (range
+    or grid) before it reaches another cell.
+
+    Face parameters are always computed as ``(face - g) / d`` (never accumulated), and entry
+    parameters never decrease (a ray running within rounding error of a cell face may be placed
+    on either side of it; it then enters the next cell no earlier than the current one).
     """
-    v = flat[base + iy * W + ix]
     if v == 0:
-        return 1, ix, iy, tmx, tmy, 0
+        return 1, ix, iy, tmx, tmy, t
     if v == 1:  # an Amanatides-Woo step
         if tmx < tmy:
             if tmx >= tl:
-                return 2, ix, iy, tmx, tmy, 0
+                return 2, ix, iy, tmx, tmy, t
             ix += 1 if px else -1
             if ix < 0 or ix >= W:
-                return 2, ix, iy, tmx, tmy, 0
-            return 0, ix, iy, tmx + tdx, tmy, 1
+                return 2, ix, iy, tmx, tmy, t
+            return 0, ix, iy, ((ix + 1 if px else ix) - gx) * idx, tmy, (tmx if tmx > t else t)
         if tmy >= tl:
-            return 2, ix, iy, tmx, tmy, 0
+            return 2, ix, iy, tmx, tmy, t
         iy += 1 if py else -1
         if iy < 0 or iy >= H:
-            return 2, ix, iy, tmx, tmy, 0
-        return 0, ix, iy, tmx, tmy + tdy, 2
+            return 2, ix, iy, tmx, tmy, t
+        return 0, ix, iy, tmx, ((iy + 1 if py else iy) - gy) * idy, (tmy if tmy > t else t)
     # jump across the free square of side v to the first of its two far faces
     fx = 0 if px else 1
     fy = 0 if py else 1
@@ -165,19 +170,41 @@ def _advance(flat, W, H, gx, gy, dx, dy, px, py, idx, idy, tdx, tdy, tl, base, i
     ty = (ny + fy - gy) * idy
     if tx < ty:
         if tx >= tl:
-            return 2, ix, iy, tmx, tmy, 0
+            return 2, ix, iy, tmx, tmy, t
+        # the row in which the ray crosses the far x face: estimated from the crossing point, then
+        # settled with the same comparisons of face parameters as cell-by-cell steps would make
+        # (a y face is crossed first when its parameter is <= that of the x face)
         j = int(gy + tx * dy)
-        lo = iy if py else ny + 1
-        hi = ny - 1 if py else iy
-        j = lo if j < lo else (hi if j > hi else j)
-        return 0, nx, j, (nx + 1 - fx - gx) * idx, (j + 1 - fy - gy) * idy, 1
+        if py:
+            j = iy if j < iy else (ny - 1 if j >= ny else j)
+            while j > iy and (j - gy) * idy > tx:
+                j -= 1
+            while j < ny - 1 and (j + 1 - gy) * idy <= tx:
+                j += 1
+        else:
+            j = ny + 1 if j <= ny else (iy if j > iy else j)
+            while j < iy and (j + 1 - gy) * idy > tx:
+                j += 1
+            while j > ny + 1 and (j - gy) * idy <= tx:
+                j -= 1
+        return 0, nx, j, (nx + 1 - fx - gx) * idx, (j + 1 - fy - gy) * idy, (tx if tx > t else t)
     if ty >= tl:
-        return 2, ix, iy, tmx, tmy, 0
+        return 2, ix, iy, tmx, tmy, t
+    # the column in which the ray crosses the far y face (an x face first when its parameter is <)
     j = int(gx + ty * dx)
-    lo = ix if px else nx + 1
-    hi = nx - 1 if px else ix
-    j = lo if j < lo else (hi if j > hi else j)
-    return 0, j, ny, (j + 1 - fx - gx) * idx, (ny + 1 - fy - gy) * idy, 2
+    if px:
+        j = ix if j < ix else (nx - 1 if j >= nx else j)
+        while j > ix and (j - gx) * idx >= ty:
+            j -= 1
+        while j < nx - 1 and (j + 1 - gx) * idx < ty:
+            j += 1
+    else:
+        j = nx + 1 if j <= nx else (ix if j > ix else j)
+        while j < ix and (j + 1 - gx) * idx >= ty:
+            j += 1
+        while j > nx + 1 and (j - gx) * idx < ty:
+            j -= 1
+    return 0, j, ny, (j + 1 - fx - gx) * idx, (ny + 1 - fy - gy) * idy, (ty if ty > t else t)
 
 
 @njit(inline="always")
@@ -193,12 +220,6 @@ def _exit_t(g, d, idv, n):  # pragma: no cover - compiled
 
 
 @njit(inline="always")
-def _face_t(i, g, forward, idv):  # pragma: no cover - compiled
-    # parameter at which the ray entered cell i through its face on the near side
-    return ((i if forward else i + 1) - g) * idv
-
-
-@njit(inline="always")
 def _exit_face_t(i, g, forward, idv):  # pragma: no cover - compiled
     # parameter at which the ray leaves cell i through its face on the far side
     return ((i + 1 if forward else i) - g) * idv
@@ -209,12 +230,10 @@ def _cast_one(flat, plane_stride, H, W, gx, gy, dx, dy, R):  # pragma: no cover 
     """Cast one ray from any start point (inside or outside the grid); returns t or -1 (miss)."""
     idx = _inv(dx)
     idy = _inv(dy)
-    tdx = abs(idx)
-    tdy = abs(idy)
     px = dx >= 0.0
     py = dy >= 0.0
     if 0.0 <= gx < W and 0.0 <= gy < H:
-        axis = 0
+        t = 0.0
         ix = int(gx)
         iy = int(gy)
         tl = min(R, _exit_t(gx, dx, idx, W), _exit_t(gy, dy, idy, H))
@@ -242,35 +261,26 @@ def _cast_one(flat, plane_stride, H, W, gx, gy, dx, dy, R):  # pragma: no cover 
             by = _INF
         else:
             return -1.0
-        t0 = max(0.0, ax, ay)
-        t1 = min(bx, by)
-        if t0 >= t1 or t0 >= R:
+        t = max(0.0, ax, ay)
+        if t >= min(bx, by) or t >= R:
             return -1.0
-        tl = min(R, t1)
+        tl = min(R, bx, by)
         if ax >= ay:  # entered through an x face
-            axis = 1
             ix = 0 if px else W - 1
-            iy = min(max(int(math.floor(gy + t0 * dy)), 0), H - 1)
+            iy = min(max(int(math.floor(gy + t * dy)), 0), H - 1)
         else:
-            axis = 2
             iy = 0 if py else H - 1
-            ix = min(max(int(math.floor(gx + t0 * dx)), 0), W - 1)
+            ix = min(max(int(math.floor(gx + t * dx)), 0), W - 1)
     tmx = _exit_face_t(ix, gx, px, idx)
     tmy = _exit_face_t(iy, gy, py, idy)
     base = ((0 if px else 1) + (0 if py else 2)) * plane_stride
     while True:
-        state, ix, iy, tmx, tmy, ax_ = _advance(flat, W, H, gx, gy, dx, dy, px, py, idx, idy, tdx, tdy, tl,
-                                                base, ix, iy, tmx, tmy)
+        state, ix, iy, tmx, tmy, t = _advance(flat[base + iy * W + ix], W, H, gx, gy, dx, dy, px, py,
+                                              idx, idy, tl, ix, iy, tmx, tmy, t)
         if state == 1:
-            break
+            return t
         if state == 2:
             return -1.0
-        axis = ax_
-    if axis == 0:
-        return 0.0
-    if axis == 1:
-        return _face_t(ix, gx, px, idx)
-    return _face_t(iy, gy, py, idy)
 
 
 @njit(cache=True, error_model="numpy")
@@ -297,10 +307,6 @@ def _cast_kernel(flat, plane_stride, H, W, ox, oy, res, poses, ca, sa, max_range
                 idya = _inv(dya)
                 idxb = _inv(dxb)
                 idyb = _inv(dyb)
-                tdxa = abs(idxa)
-                tdya = abs(idya)
-                tdxb = abs(idxb)
-                tdyb = abs(idyb)
                 tla = min(R, _exit_t(gx, dxa, idxa, W), _exit_t(gy, dya, idya, H))
                 tlb = min(R, _exit_t(gx, dxb, idxb, W), _exit_t(gy, dyb, idyb, H))
                 pxa = dxa >= 0.0
@@ -317,49 +323,27 @@ def _cast_kernel(flat, plane_stride, H, W, ox, oy, res, poses, ca, sa, max_range
                 tmya = _exit_face_t(iy0, gy, pya, idya)
                 tmxb = _exit_face_t(ix0, gx, pxb, idxb)
                 tmyb = _exit_face_t(iy0, gy, pyb, idyb)
-                axa = 0
-                axb = 0
+                ta = 0.0
+                tb = 0.0
                 sta = 0
                 stb = 0
                 while sta == 0 and stb == 0:
-                    sta, ixa, iya, tmxa, tmya, a1 = _advance(
-                        flat, W, H, gx, gy, dxa, dya, pxa, pya, idxa, idya, tdxa, tdya, tla, basea,
-                        ixa, iya, tmxa, tmya)
-                    stb, ixb, iyb, tmxb, tmyb, a2 = _advance(
-                        flat, W, H, gx, gy, dxb, dyb, pxb, pyb, idxb, idyb, tdxb, tdyb, tlb, baseb,
-                        ixb, iyb, tmxb, tmyb)
-                    if sta == 0:
-                        axa = a1
-                    if stb == 0:
-                        axb = a2
+                    sta, ixa, iya, tmxa, tmya, ta = _advance(
+                        flat[basea + iya * W + ixa], W, H, gx, gy, dxa, dya, pxa, pya, idxa, idya, tla,
+                        ixa, iya, tmxa, tmya, ta)
+                    stb, ixb, iyb, tmxb, tmyb, tb = _advance(
+                        flat[baseb + iyb * W + ixb], W, H, gx, gy, dxb, dyb, pxb, pyb, idxb, idyb, tlb,
+                        ixb, iyb, tmxb, tmyb, tb)
                 while sta == 0:
-                    sta, ixa, iya, tmxa, tmya, a1 = _advance(
-                        flat, W, H, gx, gy, dxa, dya, pxa, pya, idxa, idya, tdxa, tdya, tla, basea,
-                        ixa, iya, tmxa, tmya)
-                    if sta == 0:
-                        axa = a1
+                    sta, ixa, iya, tmxa, tmya, ta = _advance(
+                        flat[basea + iya * W + ixa], W, H, gx, gy, dxa, dya, pxa, pya, idxa, idya, tla,
+                        ixa, iya, tmxa, tmya, ta)
                 while stb == 0:
-                    stb, ixb, iyb, tmxb, tmyb, a2 = _advance(
-                        flat, W, H, gx, gy, dxb, dyb, pxb, pyb, idxb, idyb, tdxb, tdyb, tlb, baseb,
-                        ixb, iyb, tmxb, tmyb)
-                    if stb == 0:
-                        axb = a2
-                if sta == 2:
-                    out[n, b] = max_range
-                elif axa == 0:
-                    out[n, b] = 0.0
-                elif axa == 1:
-                    out[n, b] = _face_t(ixa, gx, pxa, idxa) * res
-                else:
-                    out[n, b] = _face_t(iya, gy, pya, idya) * res
-                if stb == 2:
-                    out[n, b + 1] = max_range
-                elif axb == 0:
-                    out[n, b + 1] = 0.0
-                elif axb == 1:
-                    out[n, b + 1] = _face_t(ixb, gx, pxb, idxb) * res
-                else:
-                    out[n, b + 1] = _face_t(iyb, gy, pyb, idyb) * res
+                    stb, ixb, iyb, tmxb, tmyb, tb = _advance(
+                        flat[baseb + iyb * W + ixb], W, H, gx, gy, dxb, dyb, pxb, pyb, idxb, idyb, tlb,
+                        ixb, iyb, tmxb, tmyb, tb)
+                out[n, b] = ta * res if sta == 1 else max_range
+                out[n, b + 1] = tb * res if stb == 1 else max_range
                 b += 2
         while b < B:
             dx = ct * ca[b] - st * sa[b]

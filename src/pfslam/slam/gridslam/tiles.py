@@ -51,7 +51,34 @@ __all__ = ["NEAR_NONE", "MapStats", "TileMaps"]
 NEAR_NONE = -128
 #: Sub-cell mean units per cell.
 MEAN_SCALE = 256.0
-_UINT16_MAX = 65535
+
+
+# ------------------------------------------------------------------------------------------------
+# cell layout: cells[t, ly, lx, :] = (hits, visits, mean, near), int16; mean and near pack two int8
+# ------------------------------------------------------------------------------------------------
+
+HITS, VISITS, MEAN, NEAR = 0, 1, 2, 3
+
+
+@njit(cache=True)
+def pack2(a, b):  # pragma: no cover - compiled
+    """Two int8 values in one int16 (``a`` high byte, ``b`` low byte)."""
+    v = ((a & 0xFF) << 8) | (b & 0xFF)
+    return np.int16(v - 65536 if v >= 32768 else v)
+
+
+@njit(cache=True)
+def unpack2(v):  # pragma: no cover - compiled
+    """Inverse of :func:`pack2`."""
+    v = int(v)
+    a = v >> 8
+    b = ((v & 0xFF) ^ 0x80) - 0x80
+    return a, b
+
+
+#: packed ``near`` of a cell with no occupied cell within the radius (``dx = NEAR_NONE``, ``dy = 0``)
+NEAR_NONE_PACKED = -32768
+_INT16_MAX = 32767
 
 
 # ------------------------------------------------------------------------------------------------
@@ -82,20 +109,9 @@ def _release(t, refs, free, meta):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _clear_tile(t, hits, visits, mean, near):  # pragma: no cover - compiled
-    hits[t] = 0
-    visits[t] = 0
-    mean[t] = 0
-    near[t, :, :, 0] = NEAR_NONE
-    near[t, :, :, 1] = 0
-
-
-@njit(cache=True)
-def _copy_tile(src, dst, hits, visits, mean, near):  # pragma: no cover - compiled
-    hits[dst] = hits[src]
-    visits[dst] = visits[src]
-    mean[dst] = mean[src]
-    near[dst] = near[src]
+def _clear_tile(t, cells):  # pragma: no cover - compiled
+    cells[t, :, :, 0:3] = 0
+    cells[t, :, :, NEAR] = NEAR_NONE_PACKED
 
 
 @njit(cache=True)
@@ -109,7 +125,7 @@ def _lookup(table, p, ix, iy, tx0, ty0, bits):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _writable(table, p, ix, iy, tx0, ty0, bits, hits, visits, mean, near, refs, free, meta):  # pragma: no cover
+def _writable(table, p, ix, iy, tx0, ty0, bits, cells, refs, free, meta):  # pragma: no cover - compiled
     """Tile id of cell ``(ix, iy)`` that particle ``p`` may write: allocated if missing, copied if shared.
 
     Returns -1 when the cell is outside the table (the caller skips it)."""
@@ -120,11 +136,11 @@ def _writable(table, p, ix, iy, tx0, ty0, bits, hits, visits, mean, near, refs, 
     t = table[p, ty, tx]
     if t < 0:
         t = _alloc(refs, free, meta)
-        _clear_tile(t, hits, visits, mean, near)
+        _clear_tile(t, cells)
         table[p, ty, tx] = t
     elif refs[t] > 1:
         n = _alloc(refs, free, meta)
-        _copy_tile(t, n, hits, visits, mean, near)
+        cells[n] = cells[t]
         refs[t] -= 1
         table[p, ty, tx] = n
         meta[2] += 1
@@ -133,17 +149,13 @@ def _writable(table, p, ix, iy, tx0, ty0, bits, hits, visits, mean, near, refs, 
 
 
 @njit(cache=True)
-def _is_occ(h, v, occ_thresh):  # pragma: no cover - compiled
-    return h > 0 and h >= occ_thresh * v
-
-
-@njit(cache=True)
-def _occupied_at(table, p, ix, iy, tx0, ty0, bits, hits, visits, occ_thresh):  # pragma: no cover
+def _occupied_at(table, p, ix, iy, tx0, ty0, bits, cells, occ_thresh):  # pragma: no cover - compiled
     t = _lookup(table, p, ix, iy, tx0, ty0, bits)
     if t < 0:
         return False
     m = (1 << bits) - 1
-    return _is_occ(hits[t, iy & m, ix & m], visits[t, iy & m, ix & m], occ_thresh)
+    h = cells[t, iy & m, ix & m, HITS]
+    return h > 0 and h >= occ_thresh * cells[t, iy & m, ix & m, VISITS]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -152,35 +164,16 @@ def _occupied_at(table, p, ix, iy, tx0, ty0, bits, hits, visits, occ_thresh):  #
 
 
 @njit(cache=True)
-def _push(buf, n, ix, iy, kind):  # pragma: no cover - compiled
-    if n >= buf.shape[0]:
-        nb = np.empty((2 * buf.shape[0], 3), dtype=np.int64)
-        nb[: buf.shape[0]] = buf
-        buf = nb
-    buf[n, 0] = ix
-    buf[n, 1] = iy
-    buf[n, 2] = kind
-    return buf, n + 1
-
-
-@njit(cache=True)
-def _visit(t, ly, lx, hits, visits):  # pragma: no cover - compiled
-    if visits[t, ly, lx] == _UINT16_MAX:
-        visits[t, ly, lx] = _UINT16_MAX // 2
-        hits[t, ly, lx] = hits[t, ly, lx] // 2
-    visits[t, ly, lx] += 1
-
-
-@njit(cache=True)
-def _nearest_search(table, p, qx, qy, tx0, ty0, bits, hits, visits, occ_thresh, radius):  # pragma: no cover
-    """Offset ``(dx, dy)`` to the nearest occupied cell within ``radius`` of ``(qx, qy)`` (exhaustive)."""
+def _nearest_search(table, p, qx, qy, tx0, ty0, bits, cells, occ_thresh, radius):  # pragma: no cover
+    """Offset ``(dx, dy)`` to the nearest occupied cell within ``radius`` of ``(qx, qy)`` (exhaustive;
+    ties go to the first in row order); ``(NEAR_NONE, 0)`` if none."""
     best = radius * radius + 1
     bx = NEAR_NONE
     by = 0
     for dy in range(-radius, radius + 1):
         for dx in range(-radius, radius + 1):
             d2 = dx * dx + dy * dy
-            if d2 < best and _occupied_at(table, p, qx + dx, qy + dy, tx0, ty0, bits, hits, visits, occ_thresh):
+            if d2 < best and _occupied_at(table, p, qx + dx, qy + dy, tx0, ty0, bits, cells, occ_thresh):
                 best = d2
                 bx = dx
                 by = dy
@@ -188,38 +181,66 @@ def _nearest_search(table, p, qx, qy, tx0, ty0, bits, hits, visits, occ_thresh, 
 
 
 @njit(cache=True)
-def _set_near(table, p, qx, qy, nx, ny, tx0, ty0, bits, hits, visits, mean, near, refs, free, meta):  # pragma: no cover
-    """Write ``near(q) = (nx, ny)`` if it differs (copying the tile only then)."""
+def _set_near(table, p, qx, qy, packed, tx0, ty0, bits, cells, refs, free, meta):  # pragma: no cover
+    """Write ``near(q) = packed`` if it differs (copying or allocating the tile only then)."""
     m = (1 << bits) - 1
     t = _lookup(table, p, qx, qy, tx0, ty0, bits)
     if t >= 0:
-        cx = near[t, qy & m, qx & m, 0]
-        cy = near[t, qy & m, qx & m, 1]
-        if cx == nx and (nx == NEAR_NONE or cy == ny):
+        if cells[t, qy & m, qx & m, NEAR] == packed:
             return
-    elif nx == NEAR_NONE:
+    elif packed == NEAR_NONE_PACKED:
         return
-    t = _writable(table, p, qx, qy, tx0, ty0, bits, hits, visits, mean, near, refs, free, meta)
+    t = _writable(table, p, qx, qy, tx0, ty0, bits, cells, refs, free, meta)
     if t >= 0:
-        near[t, qy & m, qx & m, 0] = nx
-        near[t, qy & m, qx & m, 1] = ny
+        cells[t, qy & m, qx & m, NEAR] = packed
 
 
 @njit(cache=True)
-def _update_near(table, p, buf, n, tx0, ty0, bits, hits, visits, mean, near, refs, free, meta,
-                 occ_thresh, radius):  # pragma: no cover - compiled
-    """Repair the ``near`` field after the cells in ``buf[:n]`` changed state (kind 0: became free,
-    kind 1: became occupied).  Cells that became free first (their dependants search again), then
-    the new occupied cells lower ``near`` within ``radius``."""
+def _update_near(table, p, buf, n, tx0, ty0, bits, cells, refs, free, meta, occ_thresh, radius):  # pragma: no cover
+    """Repair the ``near`` field after the cells in ``buf[:n]`` changed state.
+
+    ``buf`` rows are ``(ix, iy, kind)`` in the order the changes happened (kind 0: became free, 1: became
+    occupied); a cell may appear several times.  Only cells whose state at the end differs from the
+    state before the first change count.  Cells that became free go first: the cells whose ``near``
+    pointed at them search the occupied cells within ``2 radius`` again; then the new occupied cells
+    lower ``near`` within ``radius``."""
+    if n == 0:
+        return
     m = (1 << bits) - 1
     r2 = radius * radius
+    off = np.int64(1) << 30
+    key = np.empty(n, dtype=np.int64)
     for k in range(n):
-        if buf[k, 2] != 0:
+        key[k] = (buf[k, 0] + off) * (off * 2) + (buf[k, 1] + off)
+    order = np.argsort(key, kind="mergesort")  # stable: the first change of each cell comes first
+    change = np.empty((n, 2), dtype=np.int64)
+    kinds = np.empty(n, dtype=np.int64)
+    nc = 0
+    k = 0
+    while k < n:
+        first = order[k]
+        j = k + 1
+        while j < n and key[order[j]] == key[first]:
+            j += 1
+        cx = buf[first, 0]
+        cy = buf[first, 1]
+        was = buf[first, 2] == 0  # the first change was to free: it was occupied before
+        now = _occupied_at(table, p, cx, cy, tx0, ty0, bits, cells, occ_thresh)
+        if was != now:
+            change[nc, 0] = cx
+            change[nc, 1] = cy
+            kinds[nc] = 1 if now else 0
+            nc += 1
+        k = j
+    # cells that became free: re-search their dependants among the occupied cells near them
+    R2 = 2 * radius
+    cand = np.empty(((2 * R2 + 1) * (2 * R2 + 1), 2), dtype=np.int64)
+    for k in range(nc):
+        if kinds[k] != 0:
             continue
-        cx = buf[k, 0]
-        cy = buf[k, 1]
-        if _occupied_at(table, p, cx, cy, tx0, ty0, bits, hits, visits, occ_thresh):
-            continue  # flipped back
+        cx = change[k, 0]
+        cy = change[k, 1]
+        nd = -1  # candidates gathered lazily, once a dependant is found
         for dy in range(-radius, radius + 1):
             for dx in range(-radius, radius + 1):
                 if dx * dx + dy * dy > r2:
@@ -227,20 +248,31 @@ def _update_near(table, p, buf, n, tx0, ty0, bits, hits, visits, mean, near, ref
                 qx = cx + dx
                 qy = cy + dy
                 t = _lookup(table, p, qx, qy, tx0, ty0, bits)
-                if t < 0:
+                if t < 0 or cells[t, qy & m, qx & m, NEAR] != pack2(-dx, -dy):
                     continue
-                ox = near[t, qy & m, qx & m, 0]
-                if ox == NEAR_NONE or ox != -dx or near[t, qy & m, qx & m, 1] != -dy:
-                    continue
-                bx, by = _nearest_search(table, p, qx, qy, tx0, ty0, bits, hits, visits, occ_thresh, radius)
-                _set_near(table, p, qx, qy, bx, by, tx0, ty0, bits, hits, visits, mean, near, refs, free, meta)
-    for k in range(n):
-        if buf[k, 2] != 1:
+                if nd < 0:
+                    nd = 0
+                    for ey in range(-R2, R2 + 1):
+                        for ex in range(-R2, R2 + 1):
+                            if _occupied_at(table, p, cx + ex, cy + ey, tx0, ty0, bits, cells, occ_thresh):
+                                cand[nd, 0] = cx + ex
+                                cand[nd, 1] = cy + ey
+                                nd += 1
+                best = r2 + 1
+                packed = NEAR_NONE_PACKED
+                for i in range(nd):
+                    ox = cand[i, 0] - qx
+                    oy = cand[i, 1] - qy
+                    d2 = ox * ox + oy * oy
+                    if d2 < best:
+                        best = d2
+                        packed = pack2(ox, oy)
+                _set_near(table, p, qx, qy, packed, tx0, ty0, bits, cells, refs, free, meta)
+    for k in range(nc):
+        if kinds[k] != 1:
             continue
-        cx = buf[k, 0]
-        cy = buf[k, 1]
-        if not _occupied_at(table, p, cx, cy, tx0, ty0, bits, hits, visits, occ_thresh):
-            continue
+        cx = change[k, 0]
+        cy = change[k, 1]
         for dy in range(-radius, radius + 1):
             for dx in range(-radius, radius + 1):
                 d2 = dx * dx + dy * dy
@@ -250,26 +282,32 @@ def _update_near(table, p, buf, n, tx0, ty0, bits, hits, visits, mean, near, ref
                 qy = cy + dy
                 t = _lookup(table, p, qx, qy, tx0, ty0, bits)
                 if t >= 0:
-                    ox = near[t, qy & m, qx & m, 0]
-                    if ox != NEAR_NONE:
-                        oy = near[t, qy & m, qx & m, 1]
+                    v = cells[t, qy & m, qx & m, NEAR]
+                    if v != NEAR_NONE_PACKED:
+                        ox, oy = unpack2(v)
                         if ox * ox + oy * oy <= d2:
                             continue
-                _set_near(table, p, qx, qy, -dx, -dy, tx0, ty0, bits, hits, visits, mean, near, refs, free, meta)
+                _set_near(table, p, qx, qy, pack2(-dx, -dy), tx0, ty0, bits, cells, refs, free, meta)
 
 
 @njit(cache=True)
-def _insert_scan(table, p, tx0, ty0, bits, inv_res, hits, visits, mean, near, refs, free, meta,
-                 lx0, ly0, ex, ey, is_hit, occ_thresh, radius, buf):  # pragma: no cover - compiled
+def _insert_scan(table, p, tx0, ty0, bits, inv_res, cells, refs, free, meta, lx0, ly0, ex, ey, is_hit,
+                 occ_thresh, radius, buf):  # pragma: no cover - compiled
     """Insert one scan into particle ``p``'s map.
 
     ``(lx0, ly0)`` is the laser position in the world, ``ex, ey (B,)`` the beam end points in the world,
     ``is_hit (B,)`` whether a beam ends on an obstacle (else it only clears free space up to its end).
-    Returns the (possibly grown) change buffer."""
+    Returns the change buffer (grown if it was too small)."""
     m = (1 << bits) - 1
-    n = 0
     x0 = int(math.floor(lx0 * inv_res))
     y0 = int(math.floor(ly0 * inv_res))
+    # every traversed cell may change state once: size the change buffer before tracing
+    total = 0
+    for b in range(ex.shape[0]):
+        total += max(abs(int(math.floor(ex[b] * inv_res)) - x0), abs(int(math.floor(ey[b] * inv_res)) - y0)) + 1
+    if buf.shape[0] < total:
+        buf = np.empty((max(total, 2 * buf.shape[0]), 3), dtype=np.int64)
+    n = 0
     for b in range(ex.shape[0]):
         fx = ex[b] * inv_res
         fy = ey[b] * inv_res
@@ -290,14 +328,23 @@ def _insert_scan(table, p, tx0, ty0, bits, inv_res, hits, visits, mean, near, re
             if (x >> bits) != ctx or (y >> bits) != cty:
                 ctx = x >> bits
                 cty = y >> bits
-                t = _writable(table, p, x, y, tx0, ty0, bits, hits, visits, mean, near, refs, free, meta)
+                t = _writable(table, p, x, y, tx0, ty0, bits, cells, refs, free, meta)
             if t >= 0:
                 lx = x & m
                 ly = y & m
-                was = _is_occ(hits[t, ly, lx], visits[t, ly, lx], occ_thresh)
-                _visit(t, ly, lx, hits, visits)
-                if was and not _is_occ(hits[t, ly, lx], visits[t, ly, lx], occ_thresh):
-                    buf, n = _push(buf, n, x, y, 0)
+                h = cells[t, ly, lx, HITS]
+                v = cells[t, ly, lx, VISITS]
+                if v == _INT16_MAX:
+                    h = h // 2
+                    v = v // 2
+                    cells[t, ly, lx, HITS] = h
+                v += 1
+                cells[t, ly, lx, VISITS] = v
+                if h > 0 and h >= occ_thresh * (v - 1) and h < occ_thresh * v:
+                    buf[n, 0] = x
+                    buf[n, 1] = y
+                    buf[n, 2] = 0
+                    n += 1
             e2 = 2 * err
             if e2 >= dy:
                 err += dy
@@ -305,44 +352,52 @@ def _insert_scan(table, p, tx0, ty0, bits, inv_res, hits, visits, mean, near, re
             if e2 <= dx:
                 err += dx
                 y += sy
-        t = _writable(table, p, x1, y1, tx0, ty0, bits, hits, visits, mean, near, refs, free, meta)
+        t = _writable(table, p, x1, y1, tx0, ty0, bits, cells, refs, free, meta)
         if t < 0:
             continue
         lx = x1 & m
         ly = y1 & m
-        was = _is_occ(hits[t, ly, lx], visits[t, ly, lx], occ_thresh)
-        _visit(t, ly, lx, hits, visits)
+        h = cells[t, ly, lx, HITS]
+        v = cells[t, ly, lx, VISITS]
+        was = h > 0 and h >= occ_thresh * v
+        if v == _INT16_MAX:
+            h = h // 2
+            v = v // 2
+        v += 1
         if is_hit[b]:
-            if hits[t, ly, lx] < _UINT16_MAX:
-                hits[t, ly, lx] += 1
-            h = float(hits[t, ly, lx])
+            h += 1
             ox = min(max((fx - x1 - 0.5) * MEAN_SCALE, -128.0), 127.0)
             oy = min(max((fy - y1 - 0.5) * MEAN_SCALE, -128.0), 127.0)
-            mx = float(mean[t, ly, lx, 0])
-            my = float(mean[t, ly, lx, 1])
-            mean[t, ly, lx, 0] = np.int8(min(max(round(mx + (ox - mx) / h), -128.0), 127.0))
-            mean[t, ly, lx, 1] = np.int8(min(max(round(my + (oy - my) / h), -128.0), 127.0))
-        now = _is_occ(hits[t, ly, lx], visits[t, ly, lx], occ_thresh)
+            mx, my = unpack2(cells[t, ly, lx, MEAN])
+            nx = int(min(max(round(mx + (ox - mx) / h), -128.0), 127.0))
+            ny = int(min(max(round(my + (oy - my) / h), -128.0), 127.0))
+            cells[t, ly, lx, MEAN] = pack2(nx, ny)
+        cells[t, ly, lx, HITS] = h
+        cells[t, ly, lx, VISITS] = v
+        now = h > 0 and h >= occ_thresh * v
         if was != now:
-            buf, n = _push(buf, n, x1, y1, 1 if now else 0)
-    _update_near(table, p, buf, n, tx0, ty0, bits, hits, visits, mean, near, refs, free, meta, occ_thresh, radius)
+            buf[n, 0] = x1
+            buf[n, 1] = y1
+            buf[n, 2] = 1 if now else 0
+            n += 1
+    _update_near(table, p, buf, n, tx0, ty0, bits, cells, refs, free, meta, occ_thresh, radius)
     return buf
 
 
 @njit(cache=True)
-def _insert_many(table, particles, start, tx0, ty0, bits, inv_res, hits, visits, mean, near, refs, free,
-                 meta, laser_xy, ex, ey, is_hit, occ_thresh, radius, need):  # pragma: no cover - compiled
+def _insert_many(table, particles, start, tx0, ty0, bits, inv_res, cells, refs, free, meta, laser_xy, ex, ey,
+                 is_hit, occ_thresh, radius, need):  # pragma: no cover - compiled
     """Insert a scan into the maps of ``particles[start:]``; ``laser_xy (P, 2)``, ``ex, ey (P, B)``.
 
     Before each particle checks that ``need`` tiles are available; if not, returns the position to
     resume from (the caller grows the pool), else -1."""
     cap = refs.shape[0]
-    buf = np.empty((1024, 3), dtype=np.int64)
+    buf = np.empty((4096, 3), dtype=np.int64)
     for k in range(start, particles.shape[0]):
         if meta[0] + cap - meta[1] < need:
             return k
-        buf = _insert_scan(table, particles[k], tx0, ty0, bits, inv_res, hits, visits, mean, near, refs, free,
-                           meta, laser_xy[k, 0], laser_xy[k, 1], ex[k], ey[k], is_hit, occ_thresh, radius, buf)
+        buf = _insert_scan(table, particles[k], tx0, ty0, bits, inv_res, cells, refs, free, meta,
+                           laser_xy[k, 0], laser_xy[k, 1], ex[k], ey[k], is_hit, occ_thresh, radius, buf)
     return -1
 
 
@@ -371,14 +426,14 @@ def _resample_tables(table, idx, refs, free, meta):  # pragma: no cover - compil
 
 
 @njit(cache=True)
-def _dense(table, p, bits, hits, visits, mean, y_lo, y_hi, x_lo, x_hi):  # pragma: no cover - compiled
-    """Hits, visits and means of the tile rectangle ``[y_lo, y_hi) x [x_lo, x_hi)`` of table ``p``."""
+def _dense(table, p, bits, cells, y_lo, y_hi, x_lo, x_hi):  # pragma: no cover - compiled
+    """Cells ``(H, W, 4)`` of the tile rectangle ``[y_lo, y_hi) x [x_lo, x_hi)`` of table ``p``
+    (unobserved tiles: zeros, near ``NEAR_NONE_PACKED``)."""
     T = 1 << bits
     H = (y_hi - y_lo) * T
     W = (x_hi - x_lo) * T
-    oh = np.zeros((H, W), dtype=np.uint16)
-    ov = np.zeros((H, W), dtype=np.uint16)
-    om = np.zeros((H, W, 2), dtype=np.int8)
+    out = np.zeros((H, W, 4), dtype=np.int16)
+    out[:, :, NEAR] = NEAR_NONE_PACKED
     for ty in range(y_lo, y_hi):
         for tx in range(x_lo, x_hi):
             t = table[p, ty, tx]
@@ -386,10 +441,8 @@ def _dense(table, p, bits, hits, visits, mean, y_lo, y_hi, x_lo, x_hi):  # pragm
                 continue
             r0 = (ty - y_lo) * T
             c0 = (tx - x_lo) * T
-            oh[r0 : r0 + T, c0 : c0 + T] = hits[t]
-            ov[r0 : r0 + T, c0 : c0 + T] = visits[t]
-            om[r0 : r0 + T, c0 : c0 + T] = mean[t]
-    return oh, ov, om
+            out[r0 : r0 + T, c0 : c0 + T] = cells[t]
+    return out
 
 
 # ------------------------------------------------------------------------------------------------
@@ -493,7 +546,7 @@ class TileMaps:
         self.T = 1 << self.bits
         self.radius = int(radius)
         self.occ_thresh = float(occ_thresh)
-        self.tile_bytes = self.T * self.T * 8
+        self.tile_bytes = self.T * self.T * 8  # four int16 per cell
         if capacity is None:
             capacity = max(64, (1 << 30) // self.tile_bytes)
         if capacity < 1:
@@ -507,10 +560,8 @@ class TileMaps:
     # -------------------------------------------------------------------------------- pool
     def _alloc_pool(self, capacity: int) -> None:
         T = self.T
-        self.hits = np.zeros((capacity, T, T), dtype=np.uint16)
-        self.visits = np.zeros((capacity, T, T), dtype=np.uint16)
-        self.mean = np.zeros((capacity, T, T, 2), dtype=np.int8)
-        self.near = np.zeros((capacity, T, T, 2), dtype=np.int8)
+        #: the pool: ``cells[t, ly, lx] = (hits, visits, mean, near)``, int16, mean/near two packed int8
+        self.cells = np.zeros((capacity, T, T, 4), dtype=np.int16)
         self.refs = np.zeros(capacity, dtype=np.int32)
         self.free = np.zeros(capacity, dtype=np.int32)
         #: [free count, high water, copies, allocations]
@@ -524,7 +575,7 @@ class TileMaps:
         old = self.capacity
         new = max(old + need, old + old // 2)
         hw = int(self.meta[1])
-        for name in ("hits", "visits", "mean", "near", "refs", "free"):
+        for name in ("cells", "refs", "free"):
             a = getattr(self, name)
             b = np.zeros((new,) + a.shape[1:], dtype=a.dtype)
             if name == "free":
@@ -639,9 +690,9 @@ class TileMaps:
         start = 0
         while True:
             start = _insert_many(
-                self.table, idx, start, self.tx0, self.ty0, self.bits, self.inv_res, self.hits, self.visits,
-                self.mean, self.near, self.refs, self.free, self.meta, np.ascontiguousarray(lp[:, :2]),
-                ex, ey, hit, self.occ_thresh, self.radius, need,
+                self.table, idx, start, self.tx0, self.ty0, self.bits, self.inv_res, self.cells, self.refs,
+                self.free, self.meta, np.ascontiguousarray(lp[:, :2]), ex, ey, hit, self.occ_thresh,
+                self.radius, need,
             )  # fmt: skip
             if start < 0:
                 break
@@ -685,30 +736,30 @@ class TileMaps:
             raise ValueError(f"particle: expected an integer in [0, {self.n}), got {particle!r}")
         return int(particle)
 
-    def counts(self, particle: int) -> tuple[NDArray[np.uint16], NDArray[np.uint16], tuple[float, float]]:
-        """Dense ``hits`` and ``visits`` ``(H, W)`` (row = y) of one particle's observed tiles.
-
-        Returns
-        -------
-        hits, visits : ndarray of uint16, shape (H, W)
-        origin : (float, float)
-            World position of the outer corner of cell ``[0, 0]``.
-        """
-        h, v, _m, origin = self._dense(particle)
-        return h, v, origin
-
-    def _dense(self, particle: int):
+    def cells_dense(self, particle: int) -> tuple[NDArray[np.int16], tuple[float, float]]:
+        """The raw cells ``(H, W, 4)`` (``hits, visits, mean, near``; row = y) of the bounding box of one
+        particle's observed tiles, and the world position of the outer corner of cell ``[0, 0]``."""
         p = self._check_particle(particle)
         tab = self.table[p]
         ys, xs = np.nonzero(tab >= 0)
         s = self.T * self.resolution
         if ys.size == 0:
-            z = np.zeros((0, 0), dtype=np.uint16)
-            return z, z.copy(), np.zeros((0, 0, 2), dtype=np.int8), (self.tx0 * s, self.ty0 * s)
+            return np.zeros((0, 0, 4), dtype=np.int16), (self.tx0 * s, self.ty0 * s)
         y_lo, y_hi, x_lo, x_hi = int(ys.min()), int(ys.max()) + 1, int(xs.min()), int(xs.max()) + 1
-        h, v, m = _dense(self.table, p, self.bits, self.hits, self.visits, self.mean, y_lo, y_hi, x_lo, x_hi)
-        origin = ((self.tx0 + x_lo) * s, (self.ty0 + y_lo) * s)
-        return h, v, m, origin
+        out = _dense(self.table, p, self.bits, self.cells, y_lo, y_hi, x_lo, x_hi)
+        return out, ((self.tx0 + x_lo) * s, (self.ty0 + y_lo) * s)
+
+    def counts(self, particle: int) -> tuple[NDArray[np.int16], NDArray[np.int16], tuple[float, float]]:
+        """Dense ``hits`` and ``visits`` ``(H, W)`` (row = y) of one particle's observed tiles.
+
+        Returns
+        -------
+        hits, visits : ndarray of int16, shape (H, W)
+        origin : (float, float)
+            World position of the outer corner of cell ``[0, 0]``.
+        """
+        c, origin = self.cells_dense(particle)
+        return c[..., HITS].copy(), c[..., VISITS].copy(), origin
 
     def probability(self, particle: int) -> tuple[NDArray[np.float32], tuple[float, float]]:
         """Occupancy frequency ``hits / visits`` ``(H, W)`` of one particle's map (NaN where unknown)."""
@@ -725,27 +776,26 @@ class TileMaps:
 
     def hit_points(self, particle: int) -> NDArray[np.float64]:
         """Mean hit points ``(K, 2)`` of the occupied cells of one particle's map (world frame)."""
-        h, v, m, origin = self._dense(particle)
-        occ = (h > 0) & (h.astype(np.float64) >= self.occ_thresh * v.astype(np.float64))
+        c, origin = self.cells_dense(particle)
+        h = c[..., HITS].astype(np.float64)
+        occ = (h > 0) & (h >= self.occ_thresh * c[..., VISITS])
         iy, ix = np.nonzero(occ)
-        x = origin[0] + (ix + 0.5 + m[iy, ix, 0] / MEAN_SCALE) * self.resolution
-        y = origin[1] + (iy + 0.5 + m[iy, ix, 1] / MEAN_SCALE) * self.resolution
+        mx, my = _unpack_np(c[iy, ix, MEAN])
+        x = origin[0] + (ix + 0.5 + mx / MEAN_SCALE) * self.resolution
+        y = origin[1] + (iy + 0.5 + my / MEAN_SCALE) * self.resolution
         return np.stack([x, y], axis=1)
 
-    def near_field(self, particle: int) -> tuple[NDArray[np.int8], tuple[float, float]]:
-        """The nearest-occupied offsets ``(H, W, 2)`` of one particle's observed tiles (``NEAR_NONE``
-        in ``[..., 0]`` where none is within the radius or the tile is unobserved)."""
-        p = self._check_particle(particle)
-        tab = self.table[p]
-        ys, xs = np.nonzero(tab >= 0)
-        s = self.T * self.resolution
-        if ys.size == 0:
-            return np.zeros((0, 0, 2), dtype=np.int8), (self.tx0 * s, self.ty0 * s)
-        y_lo, y_hi, x_lo, x_hi = int(ys.min()), int(ys.max()) + 1, int(xs.min()), int(xs.max()) + 1
-        T = self.T
-        out = np.zeros(((y_hi - y_lo) * T, (x_hi - x_lo) * T, 2), dtype=np.int8)
-        out[..., 0] = NEAR_NONE
-        for ty, tx in zip(ys, xs):
-            t = tab[ty, tx]
-            out[(ty - y_lo) * T : (ty - y_lo + 1) * T, (tx - x_lo) * T : (tx - x_lo + 1) * T] = self.near[t]
-        return out, ((self.tx0 + x_lo) * s, (self.ty0 + y_lo) * s)
+    def near_field(self, particle: int) -> tuple[NDArray[np.int64], tuple[float, float]]:
+        """The nearest-occupied offsets ``(H, W, 2)`` of one particle's observed tiles (``NEAR_NONE`` in
+        ``[..., 0]`` where none is within the radius or the tile is unobserved)."""
+        c, origin = self.cells_dense(particle)
+        dx, dy = _unpack_np(c[..., NEAR])
+        none = c[..., NEAR] == NEAR_NONE_PACKED
+        dx[none] = NEAR_NONE
+        dy[none] = 0
+        return np.stack([dx, dy], axis=-1), origin
+
+
+def _unpack_np(v: NDArray[np.int16]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    v = v.astype(np.int64)
+    return v >> 8, ((v & 0xFF) ^ 0x80) - 0x80
