@@ -85,9 +85,32 @@ def load_site(site: str, data=None) -> tuple[list[LaserScan], np.ndarray, np.nda
     return scans, t_ref, ref
 
 
-def build_map(scans: list[LaserScan], ref: np.ndarray, *, resolution: float = 0.05,
+#: Map resolution: the finer one unless the map would exceed :data:`MAX_CELLS` cells.
+RESOLUTIONS = (0.025, 0.05)
+MAX_CELLS = 16_000_000
+
+
+def pick_resolution(ref: np.ndarray, margin: float = 10.0) -> float:
+    """The finest of :data:`RESOLUTIONS` whose grid over the trajectory (plus margin) has at most
+    :data:`MAX_CELLS` cells (a memory rule, the same for every site)."""
+    span = ref[:, :2].max(axis=0) - ref[:, :2].min(axis=0) + 2 * margin
+    for r in RESOLUTIONS:
+        if span[0] * span[1] / r**2 <= MAX_CELLS:
+            return r
+    return RESOLUTIONS[-1]
+
+
+def build_map(scans: list[LaserScan], ref: np.ndarray, *, resolution: float | None = None,
               max_insert_range: float = 20.0, l_occ: float = 3.0, l_free: float = -0.4) -> OccupancyGrid:
-    """Occupancy grid from the reference poses of the even keyframes (laser pose = FLASER pose)."""
+    """Occupancy grid from the reference poses of the even keyframes (laser pose = FLASER pose).
+
+    Log-odds mapping with known poses (``OccupancyGrid.insert_scan``); ``l_occ = 3`` keeps a wall
+    cell seen once occupied after several grazing beams passed through it (the default 0.85 erases
+    thin walls, which costs the likelihood field accuracy); max-range readings clear free space up
+    to ``max_insert_range``.
+    """
+    if resolution is None:
+        resolution = pick_resolution(ref)
     even = np.arange(0, len(scans), 2)
     pts = ref[even, :2]
     lo = pts.min(axis=0) - 10.0
@@ -157,6 +180,9 @@ def run_tracking(site: str, scans, ref, grid, seed: int, quiet: bool) -> dict:
     pe, he = errors(res.poses, ref)
     odd = np.arange(1, len(ref), 2)
     e, h = pe[odd], np.degrees(he[odd])
+    # where the estimate is off by more than 10 cm: does the reference pose explain the scan worse?
+    big = odd[e > 0.10]
+    ref_worse = [int(k) for k in big if mcl.fit(ref[k], scans[k]) < mcl.fit(res.poses[k], scans[k])]
     out = {
         "site": site,
         "experiment": "tracking",
@@ -169,6 +195,10 @@ def run_tracking(site: str, scans, ref, grid, seed: int, quiet: bool) -> dict:
         "head_median_deg": float(np.median(h)),
         "head_p95_deg": float(np.percentile(h, 95)),
         "lost_count": int((e > 0.5).sum()),
+        "lost_keyframes": [int(k) for k in odd[e > 0.5]],
+        "over_10cm": int(len(big)),
+        "over_10cm_reference_fits_worse": len(ref_worse),
+        "lost_reference_fits_worse": int(sum(1 for k in odd[e > 0.5] if k in set(ref_worse))),
         "injected": int(res.state.n_injected),
         "mean_particles": float(res.n_particles.mean()),
         "wall_s": wall,
@@ -297,7 +327,7 @@ def main(argv=None) -> int:
     ap.add_argument("--warmup", type=int, default=20, help="kidnap: tracking updates before the jump")
     ap.add_argument("--window", type=int, default=30, help="kidnap: updates allowed for recovery")
     ap.add_argument("--n-max", type=int, default=50000, help="KLD maximum number of particles")
-    ap.add_argument("--resolution", type=float, default=0.05)
+    ap.add_argument("--resolution", type=float, default=None, help="map cell size (default: pick_resolution)")
     ap.add_argument("--data", default=None, help="data root (default: $PFSLAM_DATA or ../shared/datasets)")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/mcl"))
     ap.add_argument("--quiet", action="store_true")
@@ -317,7 +347,7 @@ def main(argv=None) -> int:
         else:
             out = run_kidnap(site, scans, ref, grid, args.seed, args.starts or 50, args.hold, args.warmup,
                              args.window, args.n_max, args.quiet)
-        out["map"] = {"resolution": args.resolution, "shape": list(grid.shape), "build_s": t_map}
+        out["map"] = {"resolution": grid.resolution, "shape": list(grid.shape), "build_s": t_map}
         path = args.out / f"{site}-{args.experiment}.json"
         path.write_text(json.dumps(out, indent=2) + "\n")
         brief = {k: v for k, v in out.items() if k not in ("runs", "params", "timings_s")}

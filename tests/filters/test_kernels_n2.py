@@ -14,6 +14,7 @@ from pfslam.filters.kernels_n2 import (
     CallableKernel,
     GaussianKernel,
     NjitKernel,
+    ScalarGaussianKernel,
     _exp_array,
     callable_log_kernel_sum,
     fast_gauss_error_bound,
@@ -21,6 +22,7 @@ from pfslam.filters.kernels_n2 import (
     gaussian_log_kernel_sum,
     log_kernel_matrix_sum,
     njit_log_kernel_sum,
+    scalar_gaussian_log_kernel_sum,
 )
 
 
@@ -99,6 +101,23 @@ def test_gaussian_input_errors():
         gaussian_log_kernel_sum(np.full((3, 2), np.nan), x, np.eye(2))
     with pytest.raises(ValueError, match="method"):
         gaussian_log_kernel_sum(x, x, np.eye(2), method="fmm")
+
+
+def test_scalar_gaussian_varying_variances():
+    rng = np.random.default_rng(5)
+    x = np.concatenate([rng.normal(size=200) * 3, [80.0]])  # one far target (fallback path)
+    m = rng.normal(size=333) * 3
+    v = rng.random(333) * 2 + 0.05
+    lw = rng.normal(size=333)
+    lk = -0.5 * (np.log(2 * np.pi * v)[None, :] + (x[:, None] - m[None, :]) ** 2 / v[None, :])
+    ref = logsumexp(lk + lw[None, :], axis=1)
+    got = scalar_gaussian_log_kernel_sum(x, m, v, lw, block=100)
+    np.testing.assert_allclose(got, ref, rtol=1e-13, atol=1e-11)
+    k = ScalarGaussianKernel(m, v)
+    np.testing.assert_allclose(k.log_pdf_pairs(x[:4]), lk[:4], atol=1e-12)
+    np.testing.assert_allclose(k.log_sum(x, lw), ref, rtol=1e-13, atol=1e-11)
+    with pytest.raises(ValueError, match="variances"):
+        scalar_gaussian_log_kernel_sum(x, m, -v)
 
 
 @njit(cache=True)

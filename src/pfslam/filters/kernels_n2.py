@@ -9,7 +9,9 @@ particle score (Poyiadjis, Doucet & Singh, Biometrika 2011, sec. 3.2) need, for 
 This module computes them
 
 * **exactly**, in numba, for Gaussian kernels ``k(x | s_j) = N(x; m_j, Sigma)`` with a shared
-  covariance (:func:`gaussian_log_kernel_sum`, :class:`GaussianKernel`), for any kernel given as a
+  covariance (:func:`gaussian_log_kernel_sum`, :class:`GaussianKernel`), for 1-D Gaussian kernels
+  with a variance per source (:func:`scalar_gaussian_log_kernel_sum`,
+  :class:`ScalarGaussianKernel`, e.g. a proposal linearized at each particle), for any kernel given as a
   numba-compiled function ``logk(x (d,), s (e,), params (p,)) -> float``
   (:func:`njit_log_kernel_sum`, :class:`NjitKernel`), and for any NumPy function that broadcasts
   over pairs (:func:`callable_log_kernel_sum`, :class:`CallableKernel`; a motion model's
@@ -88,12 +90,14 @@ __all__ = [
     "FastSumInfo",
     "GaussianKernel",
     "NjitKernel",
+    "ScalarGaussianKernel",
     "callable_log_kernel_sum",
     "fast_gauss_error_bound",
     "fast_gauss_sum",
     "gaussian_log_kernel_sum",
     "log_kernel_matrix_sum",
     "njit_log_kernel_sum",
+    "scalar_gaussian_log_kernel_sum",
 ]
 
 _LOG_2PI = math.log(2.0 * math.pi)
@@ -257,6 +261,46 @@ def _gsum_blocked(U, V, a, block):  # pragma: no cover - compiled
     return out
 
 
+@njit(cache=True, fastmath=_FM)
+def _hsum_1d(x, m, prec, a, out, j0, j1):  # pragma: no cover - compiled
+    """``out_i += sum_j exp(a_j - prec_j (x_i - m_j)^2 / 2)`` (per-source precisions, 1-D)."""
+    for i in range(x.shape[0]):
+        xi = x[i]
+        s = 0.0
+        for j in range(j0, j1):
+            d = xi - m[j]
+            s += _exp_le0(a[j] - 0.5 * prec[j] * (d * d))
+        out[i] += s
+
+
+@njit(cache=True)
+def _hsum_blocked(x, m, prec, a, block):  # pragma: no cover - compiled
+    out = np.zeros(x.shape[0])
+    for j0 in range(0, m.shape[0], block):
+        _hsum_1d(x, m, prec, a, out, j0, min(m.shape[0], j0 + block))
+    return out
+
+
+@njit(cache=True)
+def _hsum_shifted(x, m, prec, a, idx, out_log):  # pragma: no cover - compiled
+    for t in range(idx.shape[0]):
+        i = idx[t]
+        mx = -np.inf
+        for j in range(m.shape[0]):
+            d = x[i] - m[j]
+            e = a[j] - 0.5 * prec[j] * d * d
+            if e > mx:
+                mx = e
+        if mx == -np.inf:
+            out_log[i] = -np.inf
+            continue
+        s = 0.0
+        for j in range(m.shape[0]):
+            d = x[i] - m[j]
+            s += math.exp(a[j] - 0.5 * prec[j] * d * d - mx)
+        out_log[i] = mx + math.log(s)
+
+
 @njit(cache=True)
 def _gsum_shifted(U, V, a, idx, out_log):  # pragma: no cover - compiled
     """For targets ``idx``: ``log sum_j exp(a_j - |U_i - V_j|^2 / 2)`` with a per-target maximum."""
@@ -330,7 +374,10 @@ def _chol(cov: ArrayLike, d: int, name: str) -> Array:
 
 
 def _whiten(x: Array, L: Array, centre: Array) -> Array:
-    return scipy.linalg.solve_triangular(L, (x - centre).T, lower=True).T
+    if L.shape[0] == 1:
+        return (x - centre) / L[0, 0]
+    Li = scipy.linalg.solve_triangular(L, np.eye(L.shape[0]), lower=True)
+    return (x - centre) @ Li.T
 
 
 # --------------------------------------------------------------------------------------------
@@ -857,6 +904,9 @@ class GaussianKernel:
     The transition of ``x_t = f(x_{t-1}) + v_t``, ``v_t ~ N(0, Q)`` is ``GaussianKernel(f(X), Q)``.
     """
 
+    #: :meth:`log_sum` accepts ``method="fast"``.
+    has_fast_sum = True
+
     def __init__(self, means: ArrayLike, cov: ArrayLike) -> None:
         mu = np.asarray(means, dtype=np.float64)
         d = 1 if mu.ndim == 1 else (mu.shape[1] if mu.ndim == 2 else -1)
@@ -909,6 +959,107 @@ class GaussianKernel:
         """``log sum_j exp(log_w_j) k(x_i | j)``: ``x (N, d), log_w (M,) -> (N,)``."""
         xx = _as_points(x, "GaussianKernel.log_sum: x", self.dim)
         return gaussian_log_kernel_sum(xx, self.means, self.cov, log_w, method=method, rtol=rtol)
+
+
+def scalar_gaussian_log_kernel_sum(
+    targets: ArrayLike,
+    means: ArrayLike,
+    variances: ArrayLike,
+    log_w: ArrayLike | None = None,
+    *,
+    block: int = 2048,
+) -> Array:
+    """``log sum_j exp(log_w_j) N(x_i; m_j, v_j)`` in 1-D with a variance per component (exact).
+
+    The heteroscedastic case of :func:`gaussian_log_kernel_sum` (e.g. a proposal linearized at
+    each particle); same blocked, vectorized loop and fallback.
+
+    Parameters
+    ----------
+    targets : array_like, shape (N,) or (N, 1)
+    means : array_like, shape (M,) or (M, 1)
+    variances : array_like, shape (M,)
+        Positive.
+    log_w : array_like, shape (M,), optional
+        Default uniform.
+    block : int
+        Sources per cache block.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+    """
+    x = _as_points(targets, "scalar_gaussian_log_kernel_sum: targets", 1)[:, 0]
+    m = _as_points(means, "scalar_gaussian_log_kernel_sum: means", 1)[:, 0]
+    v = np.asarray(variances, dtype=np.float64)
+    if v.shape != m.shape or not np.isfinite(v).all() or (v <= 0).any():
+        raise ValueError(f"scalar_gaussian_log_kernel_sum: variances must be positive with shape {m.shape}")
+    lw = _as_log_w(log_w, m.shape[0], "scalar_gaussian_log_kernel_sum")
+    b = lw - 0.5 * np.log(v)
+    mx = b.max()
+    if mx == -np.inf:
+        return np.full(x.shape[0], -np.inf)
+    a = np.ascontiguousarray(b - mx)
+    prec = np.ascontiguousarray(1.0 / v)
+    x = np.ascontiguousarray(x)
+    m = np.ascontiguousarray(m)
+    s = _hsum_blocked(x, m, prec, a, int(block))
+    with np.errstate(divide="ignore"):
+        out = np.log(s)
+    bad = np.flatnonzero(~(s >= _TINY))
+    if bad.size:
+        _hsum_shifted(x, m, prec, a, bad.astype(np.int64), out)
+    return out + mx - 0.5 * _LOG_2PI
+
+
+class ScalarGaussianKernel:
+    """1-D Gaussian kernels ``N(x; m_j, v_j)`` with one variance per source (exact sums only).
+
+    Parameters
+    ----------
+    means : array_like, shape (M,) or (M, 1)
+    variances : array_like, shape (M,)
+    """
+
+    def __init__(self, means: ArrayLike, variances: ArrayLike) -> None:
+        self.means = _as_points(means, "ScalarGaussianKernel: means", 1)
+        self.variances = np.asarray(variances, dtype=np.float64)
+        if self.variances.shape != (self.means.shape[0],) or not (self.variances > 0).all():
+            raise ValueError("ScalarGaussianKernel: variances must be positive, one per mean")
+
+    @property
+    def M(self) -> int:
+        """Number of sources."""
+        return int(self.means.shape[0])
+
+    dim = 1
+
+    def sample(self, idx: ArrayLike, rng: np.random.Generator) -> Array:
+        """Draw ``x_i ~ N(m_{idx_i}, v_{idx_i})``: ``(N, 1)``."""
+        ii = np.asarray(idx, dtype=np.int64)
+        return self.means[ii] + np.sqrt(self.variances[ii])[:, None] * rng.standard_normal((ii.shape[0], 1))
+
+    def log_pdf(self, x: ArrayLike, idx: ArrayLike) -> Array:
+        """``log k(x_i | idx_i)``: ``(N,)``."""
+        xx = _as_points(x, "ScalarGaussianKernel.log_pdf: x", 1)[:, 0]
+        ii = np.asarray(idx, dtype=np.int64)
+        v = self.variances[ii]
+        e = xx - self.means[ii, 0]
+        return -0.5 * (_LOG_2PI + np.log(v) + e * e / v)
+
+    def log_pdf_pairs(self, x: ArrayLike) -> Array:
+        """``(n, M)``."""
+        xx = _as_points(x, "ScalarGaussianKernel.log_pdf_pairs: x", 1)[:, 0]
+        e = xx[:, None] - self.means[None, :, 0]
+        return -0.5 * (_LOG_2PI + np.log(self.variances)[None, :] + e * e / self.variances[None, :])
+
+    def log_sum(self, x: ArrayLike, log_w: ArrayLike, *, method: str = "exact", rtol: float = 1e-4) -> Array:
+        """``log sum_j exp(log_w_j) k(x_i | j)`` (exact; ``method`` must be ``"exact"``)."""
+        if method != "exact":
+            raise ValueError(
+                "ScalarGaussianKernel.log_sum: only method='exact' (no fast sum for varying widths)"
+            )
+        return scalar_gaussian_log_kernel_sum(x, self.means, self.variances, log_w)
 
 
 class CallableKernel:

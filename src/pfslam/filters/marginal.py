@@ -77,7 +77,14 @@ __all__ = [
     "marginal_reweight",
 ]
 
-_METHODS = ("exact", "fast")
+_METHODS = ("exact", "fast", "auto")
+
+
+def _kernel_method(kernel: Any, method: str) -> str:
+    """``"auto"``: fast where the kernel has a fast sum (Gaussian kernels), exact elsewhere."""
+    if method != "auto":
+        return method
+    return "fast" if getattr(kernel, "has_fast_sum", False) else "exact"
 
 
 # --------------------------------------------------------------------------------------------
@@ -287,8 +294,9 @@ class MarginalParticleFilter:
         ``log_aux``, ``initial``).
     auxiliary : bool, default False
         Use the first-stage weights ``W_j exp(log_aux_j)`` in the proposal mixture (sec. 4).
-    method : {"exact", "fast"}
-        How the mixture sums are computed; ``"fast"`` needs Gaussian kernels (``d <= 4``).
+    method : {"exact", "fast", "auto"}
+        How the mixture sums are computed; ``"fast"`` needs Gaussian kernels (``d <= 4``),
+        ``"auto"`` uses the fast sum for kernels that have one and the exact sum for the others.
     rtol : float
         Relative error bound of each fast sum on every particle (normalized weights then err by
         at most about ``4 rtol``).
@@ -429,10 +437,10 @@ class MarginalParticleFilter:
                 logw, log_incr = marginal_log_weights(lg, np.zeros(n), np.zeros(n))
             else:
                 if log_pred is None:
-                    lp = f.log_sum(x, s.prev_logw, method=self.method, rtol=self.rtol)
+                    lp = f.log_sum(x, s.prev_logw, method=_kernel_method(f, self.method), rtol=self.rtol)
                 else:
                     lp = _finite_logw(log_pred, n, "log_pred")
-                lq = q.log_sum(x, s.log_lam, method=self.method, rtol=self.rtol)
+                lq = q.log_sum(x, s.log_lam, method=_kernel_method(q, self.method), rtol=self.rtol)
                 logw, log_incr = marginal_log_weights(lg, lp, lq)
         else:
             corr = np.zeros(n) if same else f.log_pdf(x, idx) - q.log_pdf(x, idx)

@@ -377,7 +377,8 @@ class MarginalScore(_ScoreBase):
             info = state.info + incr_info
         return ScoreState(
             particles=x, logw=s.logw, beta=beta, gamma=gamma, score=state.score + rbar, info=info,
-            incr_score=rbar, incr_info=incr_info, log_likelihood=state.log_likelihood + s.log_incr, t=state.t + 1,
+            incr_score=rbar, incr_info=incr_info, log_likelihood=state.log_likelihood + s.log_incr,
+            t=state.t + 1,
         )  # fmt: skip
 
 
@@ -522,10 +523,14 @@ class EstimationResult:
 def _direction(kind: str, g: Array, M: Array | None, ridge: float) -> Array:
     if kind == "gradient" or M is None:
         return g
-    # symmetric matrix -> positive definite by flooring its eigenvalues
+    # symmetric matrix -> positive definite: |eigenvalues| floored at ridge * max |eigenvalue|
+    # (a negative curvature is used as positive, "saddle-free" Newton)
     w, V = np.linalg.eigh(0.5 * (M + M.T))
-    floor = max(ridge, ridge * float(np.abs(w).max()))
-    w = np.maximum(w, floor)
+    aw = np.abs(w)
+    top = float(aw.max())
+    if top == 0.0:
+        return g
+    w = np.maximum(aw, ridge * top)
     return V @ ((V.T @ g) / w)
 
 
@@ -548,7 +553,7 @@ def recursive_mle(
     estimator: str = "marginal",
     project: Callable[[Array], ArrayLike] | None = None,
     burn_in: int = 0,
-    ridge: float = 1e-6,
+    ridge: float = 1e-2,
     max_step: float | None = None,
     **filter_kw: Any,
 ) -> EstimationResult:
@@ -574,7 +579,8 @@ def recursive_mle(
     direction : {"gradient", "newton", "fisher"}
         ``D_t``: identity; inverse of the running mean of the observed-information increments
         (needs Hessians); inverse of the running mean of ``s_t s_t^T``.  Matrices are made
-        positive definite by flooring their eigenvalues at ``ridge * max |eig|``.
+        positive definite by taking their eigenvalues' absolute values, floored at
+        ``ridge * max |eig|``.
     estimator : {"marginal", "path"}
         Score filter (:class:`MarginalScore` or :class:`PathScore`).
     project : callable, optional
@@ -649,7 +655,7 @@ def batch_estimate(
     step: Callable[[int], ArrayLike] = PowerStep(gamma0=1.0, kappa=0.0),
     estimator: str = "marginal",
     project: Callable[[Array], ArrayLike] | None = None,
-    ridge: float = 1e-6,
+    ridge: float = 1e-2,
     **filter_kw: Any,
 ) -> EstimationResult:
     """Offline estimation: Newton-Raphson or gradient ascent on ``log p(y_{1:T})``.
@@ -714,10 +720,12 @@ def batch_estimate(
 # reference model
 # --------------------------------------------------------------------------------------------
 
+_AR1_NAMES = ("phi", "q", "r")
+
 
 @dataclass(frozen=True)
 class LinearGaussianAR1:
-    """``x_t = phi x_{t-1} + N(0, q)``, ``y_t = x_t + N(0, r)``, ``x_0 ~ N(m0, p0)``; ``theta = (phi, q, r)``.
+    """``x_t = phi x_{t-1} + N(0, q)``, ``y_t = x_t + N(0, r)``, ``x_0 ~ N(m0, p0)``.
 
     Parameters
     ----------
@@ -725,8 +733,11 @@ class LinearGaussianAR1:
         Autoregression coefficient and the two noise variances (``q, r > 0``).
     m0, p0 : float
         Prior of ``x_0`` (not parameters).
-    proposal : {"prior", "optimal"}
+    proposal_kind : {"prior", "optimal"}
         Proposal of the filters: the transition, or ``p(x_t | y_t, x_{t-1})``.
+    free : tuple of str
+        The parameters in ``theta``, a subset of ``("phi", "q", "r")`` in any order (the others
+        stay fixed).
     """
 
     phi: float = 0.8
@@ -735,26 +746,51 @@ class LinearGaussianAR1:
     m0: float = 0.0
     p0: float = 1.0
     proposal_kind: str = "prior"
+    free: tuple[str, ...] = ("phi", "q", "r")
 
     def __post_init__(self) -> None:
         if not (self.q > 0 and self.r > 0 and self.p0 > 0):
             raise ValueError(f"LinearGaussianAR1: q, r, p0 must be > 0, got {self.q}, {self.r}, {self.p0}")
+        if (
+            not self.free
+            or any(k not in _AR1_NAMES for k in self.free)
+            or len(set(self.free)) != len(self.free)
+        ):
+            raise ValueError(
+                f"LinearGaussianAR1: free must be distinct names of {_AR1_NAMES}, got {self.free}"
+            )
+        object.__setattr__(self, "free", tuple(self.free))
         if self.proposal_kind not in ("prior", "optimal"):
             raise ValueError(
                 f"LinearGaussianAR1: proposal_kind must be 'prior' or 'optimal', got {self.proposal_kind!r}"
             )
 
     @property
+    def _sel(self) -> list[int]:
+        return [_AR1_NAMES.index(k) for k in self.free]
+
+    @property
     def theta(self) -> Array:
-        """``(phi, q, r)``."""
-        return np.array([self.phi, self.q, self.r])
+        """The free parameters, in the order of ``free`` (default ``(phi, q, r)``)."""
+        return np.array([getattr(self, k) for k in self.free], dtype=np.float64)
 
     def with_theta(self, theta: ArrayLike) -> LinearGaussianAR1:
-        """The same model with ``theta = (phi, q, r)``."""
-        t = np.asarray(theta, dtype=np.float64)
-        if t.shape != (3,):
-            raise ValueError(f"LinearGaussianAR1.with_theta: theta must have shape (3,), got {t.shape}")
-        return replace(self, phi=float(t[0]), q=float(t[1]), r=float(t[2]))
+        """The same model with new values of the free parameters."""
+        t = np.atleast_1d(np.asarray(theta, dtype=np.float64))
+        if t.shape != (len(self.free),):
+            raise ValueError(
+                f"LinearGaussianAR1.with_theta: theta must have shape ({len(self.free)},), got {t.shape}"
+            )
+        return replace(self, **{k: float(v) for k, v in zip(self.free, t, strict=True)})
+
+    def _g(self, g: Array) -> Array:
+        return g if len(self.free) == 3 else g[..., self._sel]
+
+    def _h(self, h: Array) -> Array:
+        if len(self.free) == 3:
+            return h
+        sel = self._sel
+        return h[..., sel, :][..., :, sel]
 
     # -- filter model --------------------------------------------------------------------------
 
@@ -767,7 +803,10 @@ class LinearGaussianAR1:
         return GaussianKernel(self.phi * _particles2(particles, "transition"), self.q)
 
     def proposal(self, particles: ArrayLike, control: Any, y: ArrayLike) -> GaussianKernel | None:
-        """``None`` (the transition), or the optimal proposal ``N((phi x / q + y / r) s, s)``, ``s = 1/(1/q + 1/r)``."""
+        """``None`` (the transition), or the optimal proposal.
+
+        The optimal proposal is ``N(s (phi x / q + y / r), s)``, ``s = 1 / (1/q + 1/r)``.
+        """
         x = _particles2(particles, "proposal")
         if self.proposal_kind == "prior":
             return None
@@ -794,7 +833,7 @@ class LinearGaussianAR1:
         e = np.asarray(new, dtype=np.float64)[..., 0] - self.phi * xo
         e, xo = np.broadcast_arrays(e, xo)
         q = self.q
-        return np.stack([e * xo / q, 0.5 * (e * e / q - 1.0) / q, np.zeros_like(e)], axis=-1)
+        return self._g(np.stack([e * xo / q, 0.5 * (e * e / q - 1.0) / q, np.zeros_like(e)], axis=-1))
 
     def hess_log_transition(self, new: ArrayLike, old: ArrayLike, control: Any = None) -> Array:
         """``(..., 3, 3)``."""
@@ -806,14 +845,14 @@ class LinearGaussianAR1:
         h[..., 0, 0] = -xo * xo / q
         h[..., 0, 1] = h[..., 1, 0] = -e * xo / (q * q)
         h[..., 1, 1] = 0.5 / (q * q) - e * e / q**3
-        return h
+        return self._h(h)
 
     def grad_log_likelihood(self, particles: ArrayLike, y: ArrayLike) -> Array:
         """``d log g / d (phi, q, r)``: ``(N, 3)``."""
         x = _particles2(particles, "grad_log_likelihood")[:, 0]
         e = float(np.asarray(y).reshape(-1)[0]) - x
         z = np.zeros_like(e)
-        return np.stack([z, z, 0.5 * (e * e / self.r - 1.0) / self.r], axis=-1)
+        return self._g(np.stack([z, z, 0.5 * (e * e / self.r - 1.0) / self.r], axis=-1))
 
     def hess_log_likelihood(self, particles: ArrayLike, y: ArrayLike) -> Array:
         """``(N, 3, 3)``."""
@@ -821,7 +860,7 @@ class LinearGaussianAR1:
         e = float(np.asarray(y).reshape(-1)[0]) - x
         h = np.zeros(e.shape + (3, 3))
         h[:, 2, 2] = 0.5 / self.r**2 - e * e / self.r**3
-        return h
+        return self._h(h)
 
     # -- known answers -------------------------------------------------------------------------
 
@@ -836,8 +875,9 @@ class LinearGaussianAR1:
         return x, x[1:] + w
 
     def exact_log_likelihood(self, y: ArrayLike, theta: ArrayLike | None = None) -> float:
-        """``log p(y_{1:T})`` by the Kalman filter (at ``theta`` if given)."""
-        phi, q, r = self.theta if theta is None else np.asarray(theta, dtype=np.float64)
+        """``log p(y_{1:T})`` by the Kalman filter (at the free parameters ``theta`` if given)."""
+        m = self if theta is None else self.with_theta(theta)
+        phi, q, r = m.phi, m.q, m.r
         m, P, ll = self.m0, self.p0, 0.0
         for yt in np.asarray(y, dtype=np.float64).reshape(-1):
             m, P = phi * m, phi * phi * P + q
@@ -849,26 +889,28 @@ class LinearGaussianAR1:
         return float(ll)
 
     def exact_score(self, y: ArrayLike, eps: float = 1e-6) -> Array:
-        """Central finite differences of :meth:`exact_log_likelihood`: ``(3,)``."""
+        """Central finite differences of :meth:`exact_log_likelihood`: ``(P,)``."""
         th = self.theta
-        out = np.empty(3)
-        for k in range(3):
+        P = th.shape[0]
+        out = np.empty(P)
+        for k in range(P):
             h = eps * max(1.0, abs(th[k]))
-            e = np.zeros(3)
+            e = np.zeros(P)
             e[k] = h
             out[k] = (self.exact_log_likelihood(y, th + e) - self.exact_log_likelihood(y, th - e)) / (2 * h)
         return out
 
     def exact_information(self, y: ArrayLike, eps: float = 1e-4) -> Array:
-        """Observed information ``-grad^2 log p(y_{1:T})`` by central differences: ``(3, 3)``."""
+        """Observed information ``-grad^2 log p(y_{1:T})`` by central differences: ``(P, P)``."""
         th = self.theta
-        out = np.empty((3, 3))
-        for a in range(3):
-            for b in range(3):
+        P = th.shape[0]
+        out = np.empty((P, P))
+        for a in range(P):
+            for b in range(P):
                 ha = eps * max(1.0, abs(th[a]))
                 hb = eps * max(1.0, abs(th[b]))
-                ea = np.zeros(3)
-                eb = np.zeros(3)
+                ea = np.zeros(P)
+                eb = np.zeros(P)
                 ea[a] = ha
                 eb[b] = hb
                 f = self.exact_log_likelihood

@@ -530,8 +530,12 @@ class MCL:
             raise ValueError(f"init_pose: n must be >= 1, got {n}")
         p = gaussian_poses(mu, cov, n, rng)
         c = np.asarray(cov, dtype=np.float64)
-        return MCLState(particles=p, logw=np.full(n, -math.log(n)), est_pose=mu.copy(),
-                        est_cov=np.diag(c) if c.shape == (3,) else c.copy())
+        c = np.diag(c) if c.shape == (3,) else c.copy()
+        kw = self.cluster_kw
+        compact = (math.sqrt(max(float(np.linalg.eigvalsh(c[:2, :2]).max()), 0.0)) <= kw["converged_xy"]
+                   and math.sqrt(max(float(c[2, 2]), 0.0)) <= kw["converged_theta"])
+        return MCLState(particles=p, logw=np.full(n, -math.log(n)), est_pose=mu.copy(), est_cov=c,
+                        converged=bool(compact))
 
     # ----------------------------------------------------------------------------------- filter
 

@@ -258,6 +258,25 @@ def _odometry_kernel(poses, d, std, noise, out):  # pragma: no cover - compiled
         out[i, 2] = _wrap(h + r2)
 
 
+@njit(cache=True)
+def _fill_standard_normal(rng, out):  # pragma: no cover - compiled
+    """Fill ``out`` (C order) with ``rng.standard_normal()`` draws.  Numba runs NumPy's own algorithm on
+    the caller's bit generator, so this equals ``rng.standard_normal(out.shape)`` bit for bit and
+    advances ``rng`` the same way, but runs about 1.5x faster here than NumPy's call (BENCHMARKS.md)."""
+    flat = out.ravel()
+    for i in range(flat.shape[0]):
+        flat[i] = rng.standard_normal()
+
+
+def standard_normal(rng: np.random.Generator, shape: tuple[int, ...]) -> Array:
+    """``rng.standard_normal(shape)`` (same numbers, same state afterwards), drawn in a numba kernel."""
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng: expected a numpy.random.Generator, got {type(rng).__name__}")
+    out = np.empty(shape, dtype=np.float64)
+    _fill_standard_normal(rng, out)
+    return out
+
+
 @dataclass(frozen=True)
 class OdometryMotionModel:
     """Odometry motion model, Thrun et al. sec. 5.4 (Tables 5.5, 5.6).
@@ -363,14 +382,15 @@ class OdometryMotionModel:
         u : control
             Odometry pair or increment (see class notes).
         rng : numpy.random.Generator
-            Source of the ``(3, N)`` standard normals.
+            Source of the ``(3, N)`` standard normals (drawn as ``rng.standard_normal((3, N))``
+            would draw them: ``sample`` equals ``apply_noise`` of that draw bit for bit).
 
         Returns
         -------
         ndarray, shape (N, 3)
         """
         n = _as_poses(poses, "poses").shape[0]
-        return self.apply_noise(poses, u, rng.standard_normal((3, n)))
+        return self.apply_noise(poses, u, standard_normal(rng, (3, n)))
 
     # -- density ------------------------------------------------------------------------------
 

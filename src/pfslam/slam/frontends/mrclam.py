@@ -14,11 +14,12 @@ reading) and range-bearing measurements of barcodes, mapped to subjects by
   filters start at the ground-truth pose at the first odometry time (the map frame is the robot's
   first pose; starting there only saves aligning the estimate's first pose to the ground truth).
 
-Default noise (fitted once on dataset 6, robots 1-3, against Vicon: residuals of the measurements
-seen from the true poses, and of 1 s odometry windows).  Range residuals have a robust spread of
-0.08-0.18 m (1-3 % beyond 0.5 m), bearing residuals 0.006-0.028 rad with per-robot biases up to
-0.014 rad; the odometry over-reports distance by 5-9 % and lags Vicon by about 0.2 s, which the
-random-walk terms below absorb.  The camera sees about ``+-0.55`` rad out to 7-9 m.
+Default parameters were fitted once on dataset 6 against Vicon (residuals of the measurements seen
+from the true poses; 2 s odometry windows) and are used unchanged on datasets 1 and 2.  Range
+residuals grow with range (robust spread 0.06 m at 1-2 m, 0.15 m at 3-4 m, 0.2 m beyond; 1-3 %
+beyond 0.5 m), bearing residuals are about 0.01 rad with per-robot biases up to 0.014 rad.  The
+logged velocities are the robots' commands: the robots achieve about 95 % of them (forward and
+angular) about 0.25 s after they are logged.  The camera sees about ``+-0.55`` rad out to 7-9 m.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ __all__ = ["MRCLAM_NOISE", "mrclam_log"]
 
 #: Default motion noise of the MRCLAM robots (see the module docstring).
 MRCLAM_NOISE = MotionNoise(
-    forward=4e-3, lateral=5e-4, heading=1e-2, heading_per_m=2e-2, per_second=(1e-6, 1e-6, 2e-4)
+    forward=3e-3, lateral=2e-4, heading=4e-3, heading_per_m=2e-3, per_second=(1e-5, 1e-6, 2e-4)
 )
 
 
@@ -43,9 +44,10 @@ def mrclam_log(
     robot: int = 1,
     *,
     noise: MotionNoise | None = None,
-    sigma_range: float = 0.15,
-    sigma_bearing: float = 0.025,
-    odometry_delay: float = 0.0,
+    sigma_range: tuple[float, float] = (0.02, 0.035),
+    sigma_bearing: float = 0.015,
+    odometry_lag: float = 0.25,
+    velocity_scale: tuple[float, float] = (0.95, 0.95),
     max_range: float = 8.0,
     fov: float = 1.15,
     start_at_groundtruth: bool = True,
@@ -62,10 +64,15 @@ def mrclam_log(
         Robot number, from 1.
     noise : MotionNoise, optional
         Default :data:`MRCLAM_NOISE`.
-    sigma_range, sigma_bearing : float
-        Measurement noise [m], [rad].
-    odometry_delay : float
-        Seconds to move the odometry clock back (the odometry lags Vicon by about 0.2 s).
+    sigma_range : (float, float)
+        Range noise ``a + b r`` [m] (it grows with the range of these camera measurements).
+    sigma_bearing : float
+        Bearing noise [rad].
+    odometry_lag : float
+        Seconds added to the odometry clock: the logged velocities take effect about 0.25 s later
+        (module docstring).
+    velocity_scale : (float, float)
+        Factors on the logged forward and angular velocity.
     max_range, fov : float
         Sensor range [m] and field of view [rad] recorded in the log (negative evidence).
     start_at_groundtruth : bool
@@ -84,9 +91,9 @@ def mrclam_log(
     data = source if isinstance(source, MRCLAM) else read_mrclam(Path(os.fspath(source)))
     r = data.robot(int(robot))
     landmarks, robots = r.split_measurements()
-    t_o = r.odometry_time - float(odometry_delay)
-    v = r.odometry[:, 0]
-    w = r.odometry[:, 1]
+    t_o = r.odometry_time + float(odometry_lag)
+    v = r.odometry[:, 0] * float(velocity_scale[0])
+    w = r.odometry[:, 1] * float(velocity_scale[1])
     keep_o = np.ones(t_o.size, dtype=bool)
     if t_start is not None:
         keep_o &= t_o >= t_start
@@ -95,7 +102,10 @@ def mrclam_log(
     if not keep_o.any():
         raise ValueError(f"mrclam_log: no odometry of robot {robot} in [{t_start}, {t_end}]")
     t_o, v, w = t_o[keep_o], v[keep_o], w[keep_o]
-    R = np.diag([sigma_range**2, sigma_bearing**2])
+    sr = float(sigma_range[0]) + float(sigma_range[1]) * landmarks.z[:, 0]
+    R = np.zeros((len(landmarks), 2, 2))
+    R[:, 0, 0] = sr**2
+    R[:, 1, 1] = float(sigma_bearing) ** 2
     gt_t, gt_p = r.groundtruth_time, r.groundtruth
     init = np.zeros(3)
     covered = gt_t.size > 0 and gt_t[0] <= t_o[0] <= gt_t[-1]
@@ -108,9 +118,10 @@ def mrclam_log(
         "robot": int(robot),
         "other_robot_measurements_dropped": int(len(robots)),
         "unknown_barcodes_dropped": int(sum(r.skipped_barcodes.values())),
-        "sigma_range": sigma_range,
+        "sigma_range": list(sigma_range),
         "sigma_bearing": sigma_bearing,
-        "odometry_delay": odometry_delay,
+        "odometry_lag": odometry_lag,
+        "velocity_scale": list(velocity_scale),
         "noise": noise.as_array().tolist(),
         "started_at_groundtruth": bool(start_at_groundtruth and covered),
     }

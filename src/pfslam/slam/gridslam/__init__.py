@@ -9,7 +9,14 @@ filters", IEEE T-RO 23(1), 2007.
 """
 
 from .gridslam import GridSLAM, GridSLAMParams, GridSLAMResult, PreparedScan, motion_std, prepare_scan
-from .scanmatch import gaussian_from_samples, match_scan, sample_lattice, scan_log_likelihood, scan_normals
+from .scanmatch import (
+    gaussian_from_samples,
+    hermite_nodes,
+    match_scan,
+    proposal_gaussian,
+    scan_log_likelihood,
+    scan_normals,
+)
 from .tiles import NEAR_NONE, MapStats, TileMaps
 
 __all__ = [
@@ -22,9 +29,10 @@ __all__ = [
     "TileMaps",
     "gaussian_from_samples",
     "match_scan",
+    "proposal_gaussian",
     "motion_std",
     "prepare_scan",
-    "sample_lattice",
+    "hermite_nodes",
     "scan_log_likelihood",
     "scan_normals",
 ]

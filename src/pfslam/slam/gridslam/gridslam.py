@@ -55,7 +55,7 @@ from .scanmatch import (
     _propose_many,
     _search,
     beam_tables,
-    sample_lattice,
+    hermite_nodes,
     scan_normals,
 )
 from .tiles import TileMaps
@@ -109,8 +109,13 @@ class GridSLAMParams:
     lsigma : float
         Kernel width of the likelihood used by the proposal and the weights, metres (0.075).
     ogain : float
-        The log-likelihood is divided by ``ogain`` to account for correlated beams (3.0); in GMapping it
-        smooths the weights only, here it tempers the proposal too, which uses the same likelihood.
+        The log weight increments are divided by ``ogain`` (3.0), as GMapping smooths its weights: the
+        beams of a scan are not independent, so the product of their likelihoods is overconfident and
+        would deplete the particle set at every update.
+    pgain : float
+        The likelihood in the proposal (and the scan matcher) is raised to ``1 / pgain`` (1.0: not
+        tempered; the proposal stays as sharp as the scan allows in the directions the scan
+        constrains, and as wide as the motion model in those it does not).
     lskip : int
         Use every ``(lskip + 1)``-th beam for matching and likelihood (0: all).
     maxRange : float or None
@@ -122,8 +127,6 @@ class GridSLAMParams:
         fraction of the matched beams agree with the map (0.1).
     outlier : float
         Weight ``alpha`` of unexplained readings in the beam likelihood (0.05).
-    llsamplerange, llsamplestep, lasamplerange, lasamplestep : float
-        Lattice of the Gaussian fit around the match (0.01 m, 0.01 m, 0.005 rad, 0.005 rad: 27 points).
     occ_thresh : float
         A cell is occupied when ``hits >= occ_thresh * visits`` (0.25).
     proposal : {"improved", "odometry"}
@@ -159,15 +162,12 @@ class GridSLAMParams:
     levels: int = 3
     lsigma: float = 0.075
     ogain: float = 3.0
+    pgain: float = 1.0
     lskip: int = 0
     maxRange: float | None = None
     maxUrange: float = 30.0
     minimumScore: float = 0.1
     outlier: float = 0.05
-    llsamplerange: float = 0.01
-    llsamplestep: float = 0.01
-    lasamplerange: float = 0.005
-    lasamplestep: float = 0.005
     occ_thresh: float = 0.25
     proposal: str = "improved"
     resampler: str = "systematic"
@@ -192,14 +192,12 @@ class GridSLAMParams:
                 raise ValueError(f"GridSLAMParams.{name}: expected an integer in [{lo}, {hi}], got {v!r}")
 
         integer("particles", 1, 100_000)
-        for n in ("srr", "srt", "str", "stt", "linearUpdate", "angularUpdate", "llsamplerange", "lasamplerange"):
+        for n in ("srr", "srt", "str", "stt", "linearUpdate", "angularUpdate"):
             nonneg(n)
-        for n in ("delta", "sigma", "lsigma", "ogain", "maxUrange", "lstep", "astep", "llsamplestep",
-                  "lasamplestep"):  # fmt: skip
+        for n in ("delta", "sigma", "lsigma", "ogain", "pgain", "maxUrange", "lstep", "astep"):
             positive(n)
         for n in ("searchAngle",):
             nonneg(n)
-        for n in ():
             positive(n)
         integer("kernelSize", 1, 16)
         integer("iterations", 1, 1000)
@@ -392,9 +390,7 @@ class GridSLAM:
         self._poses = np.zeros((self.n, 3))
         self._logw = np.full(self.n, -math.log(self.n))
         self._cum = np.zeros(self.n)
-        self._lattice = sample_lattice(p.llsamplerange, p.llsamplestep, p.lasamplerange, p.lasamplestep)
-        steps = (p.llsamplestep if p.llsamplerange > 0 else 1.0, p.lasamplestep if p.lasamplerange > 0 else 1.0)
-        self._log_cell = 2 * math.log(steps[0]) + math.log(steps[1])
+        self._gh_u, self._gh_logw = hermite_nodes(3)
         self._sigmas = p.sigma * 2.0 ** np.arange(p.levels - 1, -1, -1, dtype=np.float64)
         self._resample = get_resampler(p.resampler)
         self._ell_t, self._w_t = beam_tables(p.outlier)
@@ -555,8 +551,8 @@ class GridSLAM:
         _propose_many(
             m.table, m.tx0, m.ty0, m.bits, m.inv_res, m.resolution, m.cells, prep.points, prep.normals, pred,
             std, z, p.proposal == "improved", self._sigmas, p.lsigma, self._ell_t, self._w_t,
-            math.log(p.outlier), 1.0 / p.ogain, p.iterations, min_in, n_rot, 0.5 * p.astep, guide, n_rot,
-            1, 2.0 * p.lstep, self._lattice, self._log_cell, new, inc, self._info,
+            math.log(p.outlier), 1.0 / p.pgain, 1.0 / p.ogain, p.iterations, min_in, n_rot, 0.5 * p.astep, guide, n_rot,
+            1, 2.0 * p.lstep, self._gh_u, self._gh_logw, new, inc, self._info,
         )  # fmt: skip
         t2 = time.perf_counter()
         self.timings["scan_matching"] += t2 - t1
@@ -665,7 +661,7 @@ class GridSLAM:
             x0 = out[k].copy()
             x, _o, _ll, n_in, _ev = _search(
                 x0, prep.points, prep.normals, m.table, particle, m.tx0, m.ty0, m.bits, m.inv_res,
-                m.resolution, m.cells, self._sigmas, self._ell_t, self._w_t, math.log(p.outlier), 1.0 / p.ogain,
+                m.resolution, m.cells, self._sigmas, self._ell_t, self._w_t, math.log(p.outlier), 1.0 / p.pgain,
                 x0, info, True, p.iterations, n_rot, 0.5 * p.astep, 1, 2.0 * p.lstep, 3,
             )  # fmt: skip
             if n_in >= p.minimumScore * prep.points.shape[0]:

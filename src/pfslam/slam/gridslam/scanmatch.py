@@ -41,6 +41,7 @@ All kernels are pure (numba); normal deviates are drawn by the caller.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 from numba import njit
@@ -52,8 +53,9 @@ Array = NDArray[np.float64]
 
 __all__ = [
     "gaussian_from_samples",
+    "hermite_nodes",
     "match_scan",
-    "sample_lattice",
+    "proposal_gaussian",
     "scan_log_likelihood",
     "scan_normals",
 ]
@@ -561,6 +563,79 @@ def _gaussian_fit(pts, logw, out_mean, out_cov):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
+def _chol3(A, L):  # pragma: no cover - compiled
+    """Lower Cholesky factor of the symmetric 3x3 ``A``; False unless positive definite."""
+    a00 = A[0, 0]
+    if not a00 > 0.0:
+        return False
+    l00 = math.sqrt(a00)
+    l10 = A[1, 0] / l00
+    l20 = A[2, 0] / l00
+    a11 = A[1, 1] - l10 * l10
+    if not a11 > 0.0:
+        return False
+    l11 = math.sqrt(a11)
+    l21 = (A[2, 1] - l20 * l10) / l11
+    a22 = A[2, 2] - l20 * l20 - l21 * l21
+    if not a22 > 0.0:
+        return False
+    L[0, 0] = l00
+    L[0, 1] = 0.0
+    L[0, 2] = 0.0
+    L[1, 0] = l10
+    L[1, 1] = l11
+    L[1, 2] = 0.0
+    L[2, 0] = l20
+    L[2, 1] = l21
+    L[2, 2] = math.sqrt(a22)
+    return True
+
+
+@njit(cache=True)
+def _inv3(A, out):  # pragma: no cover - compiled
+    """Inverse of the symmetric 3x3 ``A``; False if singular."""
+    a00, a01, a02 = A[0, 0], A[0, 1], A[0, 2]
+    a11, a12, a22 = A[1, 1], A[1, 2], A[2, 2]
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    if not abs(det) > 1e-300:
+        return False
+    out[0, 0] = c00 / det
+    out[0, 1] = out[1, 0] = c01 / det
+    out[0, 2] = out[2, 0] = c02 / det
+    out[1, 1] = (a00 * a22 - a02 * a02) / det
+    out[1, 2] = out[2, 1] = (a01 * a02 - a00 * a12) / det
+    out[2, 2] = (a00 * a11 - a01 * a01) / det
+    return True
+
+
+@njit(cache=True)
+def _hermite_points(mode, L, u, out):  # pragma: no cover - compiled
+    """``out[j] = mode + L u[j]`` (angle wrapped)."""
+    for j in range(u.shape[0]):
+        for i in range(3):
+            out[j, i] = mode[i] + L[i, 0] * u[j, 0] + L[i, 1] * u[j, 1] + L[i, 2] * u[j, 2]
+        out[j, 2] = _wrap(out[j, 2])
+
+
+@njit(cache=True)
+def _hermite_moments(pts, logf, u, logw_gh, L, out_mean, out_cov, lr):  # pragma: no cover - compiled
+    """Moments of ``f`` from its values at the Gauss-Hermite nodes ``pts = mode + L u`` of
+    ``g = N(mode, L L^T)``: importance ratios ``r_j = w_j f(x_j) / g(x_j)`` (``w_j`` the quadrature
+    weights, ``logw_gh``) give ``eta = sum r_j`` (estimate of ``int f``), the mean ``sum r_j x_j / eta``
+    and the covariance.  Writes mean and covariance; returns ``log eta``.  Exact when ``f`` is
+    proportional to ``g``; ``lr`` is scratch ``(K,)``."""
+    logdet = math.log(L[0, 0]) + math.log(L[1, 1]) + math.log(L[2, 2])
+    c = 1.5 * math.log(2.0 * math.pi) + logdet
+    for j in range(u.shape[0]):
+        uu = u[j, 0] * u[j, 0] + u[j, 1] * u[j, 1] + u[j, 2] * u[j, 2]
+        lr[j] = logf[j] + c + 0.5 * uu + logw_gh[j]
+    return _gaussian_fit(pts, lr, out_mean, out_cov)
+
+
+@njit(cache=True)
 def _sample_gaussian(mean, cov, z, floor, out):  # pragma: no cover - compiled
     """``out = mean + L z`` with ``L L^T = cov + diag(floor)`` (Cholesky, 3x3)."""
     a00 = cov[0, 0] + floor[0]
@@ -579,21 +654,25 @@ def _sample_gaussian(mean, cov, z, floor, out):  # pragma: no cover - compiled
 
 @njit(cache=True)
 def _propose_many(table, tx0, ty0, bits, inv_res, res, cells, pts, nrm, pred, prior_std, z, improved, sigmas,
-                  lsigma, ell_t, w_t, log_a, gain, max_iter, min_inliers, n_rot, rot_step, guide, n_rot_guide,
-                  n_xy_guide, xy_step_guide, lattice, log_cell_volume, out_pose, out_logw,
+                  lsigma, ell_t, w_t, log_a, gain, wgain, max_iter, min_inliers, n_rot, rot_step, guide, n_rot_guide,
+                  n_xy_guide, xy_step_guide, gh_u, gh_logw, out_pose, out_logw,
                   out_info):  # pragma: no cover - compiled
     """Draw each particle's new pose from the improved (or the odometry) proposal.
 
     ``pred (N, 3)`` odometry predictions, ``prior_std (3,)`` motion noise in the frame of the prediction,
-    ``z (N, 3)`` standard normal deviates, ``lattice (K, 3)`` offsets sampled around the match.  The
+    ``z (N, 3)`` standard normal deviates, ``gh_u (K, 3)`` / ``gh_logw (K,)`` the Gauss-Hermite nodes
+    and log weights of a standard normal (:func:`hermite_nodes`).  The
     particle ``guide`` (if >= 0) is matched first with the wide search (``n_rot_guide`` rotations of
     ``rot_step``, ``n_xy_guide`` translations of ``xy_step_guide`` each side); every particle's matcher
     starts from its prediction corrected by what the guide found, and falls back to a rotation search
-    (``n_rot``) when few beams agree.  Writes ``out_pose (N, 3)``, ``out_logw (N,)`` (log weight
+    (``n_rot``) when few beams agree.  The target is ``L^gain x prior`` (``L`` the scan likelihood); the
+    log weight increments are ``wgain`` times the log of its normalizer.  Writes ``out_pose (N, 3)``, ``out_logw (N,)`` (log weight
     increments) and ``out_info (N, 4)``.
 
-    The likelihood at the lattice points keeps the correspondences found at the match (the points
-    are a fraction of a cell apart)."""
+    Proposal of a matched particle: the Laplace approximation ``N(x^, H^-1)`` of the target (``H`` the
+    Gauss-Newton negative Hessian of tempered log-likelihood + log prior at the match ``x^``) places
+    the ``K`` Gauss-Hermite nodes; the target evaluated there gives mean, covariance and normalizer
+    (:func:`_hermite_moments`); the pose is drawn from that Gaussian."""
     N = pred.shape[0]
     M = pts.shape[0]
     info = np.empty(3)
@@ -604,17 +683,20 @@ def _propose_many(table, tx0, ty0, bits, inv_res, res, cells, pts, nrm, pred, pr
         info[i] = 1.0 / (v * v)
         log_norm += -0.5 * math.log(2.0 * math.pi * v * v)
         floor[i] = 1e-12
-    K = lattice.shape[0]
+    K = gh_u.shape[0]
     lat = np.empty((K, 3))
     lw = np.empty(K)
+    lr = np.empty(K)
+    Hm = np.empty((3, 3))
+    gv = np.empty(3)
+    Sg = np.empty((3, 3))
+    Lc = np.empty((3, 3))
     xs = np.empty(3)
     gm = np.empty(3)
     gc = np.empty((3, 3))
     H0 = np.zeros((0, 0))
     g0 = np.zeros(0)
     nocorr = np.zeros((0, 3))
-    store = np.zeros((M + 1, 3))
-    fixed = store[:M]
     inv2l = 0.5 / (lsigma * lsigma)
     # one wide match of the guide particle: the odometry error it finds is common to all particles
     # (it is the error of the shared increment), so every particle's matcher starts from it
@@ -643,19 +725,22 @@ def _propose_many(table, tx0, ty0, bits, inv_res, res, cells, pts, nrm, pred, pr
                                          w_t, log_a, gain, mu, info, True, max_iter, min_inliers, n_rot, rot_step)
             failed = n_in < min_inliers
         if not failed:
-            # correspondences at the match, then the lattice with them fixed
-            _eval(x[0], x[1], x[2], pts, nrm, table, n, tx0, ty0, bits, inv_res, res, cells, inv2l, ell_t, w_t,
-                  log_a, False, H0, g0, store)
+            # Laplace approximation at the match (likelihood width lsigma), then the Hermite nodes
+            _objective(x, pts, nrm, table, n, tx0, ty0, bits, inv_res, res, cells, inv2l, ell_t, w_t, log_a,
+                       gain, mu, info, True, True, Hm, gv, nocorr)
+            if not (_inv3(Hm, Sg) and _chol3(Sg, Lc)):
+                for i in range(3):
+                    for j in range(3):
+                        Lc[i, j] = 0.0
+                    Lc[i, i] = max(prior_std[i], 1e-6)
+            _hermite_points(x, Lc, gh_u, lat)
             for j in range(K):
-                lat[j, 0] = x[0] + lattice[j, 0]
-                lat[j, 1] = x[1] + lattice[j, 1]
-                lat[j, 2] = _wrap(x[2] + lattice[j, 2])
                 o, _l, _n = _objective(lat[j], pts, nrm, table, n, tx0, ty0, bits, inv_res, res, cells, inv2l,
-                                       ell_t, w_t, log_a, gain, mu, info, True, False, H0, g0, fixed)
+                                       ell_t, w_t, log_a, gain, mu, info, True, False, H0, g0, nocorr)
                 lw[j] = o + log_norm
-            lse = _gaussian_fit(lat, lw, gm, gc)
+            lse = _hermite_moments(lat, lw, gh_u, gh_logw, Lc, gm, gc, lr)
             _sample_gaussian(gm, gc, z[n], floor, xs)
-            out_logw[n] = lse + log_cell_volume
+            out_logw[n] = wgain * lse
         else:
             # the prior as proposal: mu + noise in the frame of mu
             c = math.cos(mu[2])
@@ -667,7 +752,7 @@ def _propose_many(table, tx0, ty0, bits, inv_res, res, cells, pts, nrm, pred, pr
             xs[2] = _wrap(mu[2] + prior_std[2] * z[n, 2])
             ll, n_in = _eval(xs[0], xs[1], xs[2], pts, nrm, table, n, tx0, ty0, bits, inv_res, res, cells, inv2l,
                              ell_t, w_t, log_a, False, H0, g0, nocorr)
-            out_logw[n] = gain * ll
+            out_logw[n] = wgain * gain * ll
         out_pose[n, 0] = xs[0]
         out_pose[n, 1] = xs[1]
         out_pose[n, 2] = xs[2]
@@ -682,26 +767,84 @@ def _propose_many(table, tx0, ty0, bits, inv_res, res, cells, pts, nrm, pred, pr
 # ------------------------------------------------------------------------------------------------
 
 
-def sample_lattice(llsamplerange: float, llsamplestep: float, lasamplerange: float, lasamplestep: float) -> Array:
-    """GMapping's lattice of offsets around the match: ``x, y`` in ``[-llsamplerange, llsamplerange]``
-    with step ``llsamplestep``, ``theta`` in ``[-lasamplerange, lasamplerange]`` with step
-    ``lasamplestep``.  ``(K, 3)``; the defaults ``0.01, 0.01, 0.005, 0.005`` give 27 points."""
-    for v, name in (
-        (llsamplerange, "llsamplerange"),
-        (llsamplestep, "llsamplestep"),
-        (lasamplerange, "lasamplerange"),
-        (lasamplestep, "lasamplestep"),
-    ):
-        if not (math.isfinite(v) and v >= 0):
-            raise ValueError(f"{name}: expected a finite number >= 0, got {v!r}")
-    if llsamplestep <= 0 or lasamplestep <= 0:
-        raise ValueError("llsamplestep and lasamplestep must be > 0")
-    nl = int(math.floor(llsamplerange / llsamplestep + 1e-9))
-    na = int(math.floor(lasamplerange / lasamplestep + 1e-9))
-    li = np.arange(-nl, nl + 1) * llsamplestep
-    ai = np.arange(-na, na + 1) * lasamplestep
-    X, Y, A = np.meshgrid(li, li, ai, indexing="ij")
-    return np.stack([X.ravel(), Y.ravel(), A.ravel()], axis=1)
+def hermite_nodes(order: int = 3) -> tuple[Array, Array]:
+    """Product Gauss-Hermite rule for a standard normal in 3 dimensions.
+
+    Parameters
+    ----------
+    order : int
+        Points per axis (3: nodes ``0, +-sqrt(3)``, weights ``2/3, 1/6``; exact for polynomials up to
+        degree 5 in each coordinate).
+
+    Returns
+    -------
+    u : ndarray, shape (order**3, 3)
+        Nodes.
+    log_w : ndarray, shape (order**3,)
+        Log weights (the weights sum to 1).
+    """
+    if isinstance(order, bool) or not isinstance(order, int | np.integer) or not 1 <= order <= 10:
+        raise ValueError(f"order: expected an integer in 1..10, got {order!r}")
+    x, w = np.polynomial.hermite_e.hermegauss(int(order))
+    w = w / w.sum()
+    U = np.stack(np.meshgrid(x, x, x, indexing="ij"), axis=-1).reshape(-1, 3)
+    W = np.einsum("i,j,k->ijk", w, w, w).ravel()
+    return np.ascontiguousarray(U), np.log(W)
+
+
+def proposal_gaussian(
+    log_f: Callable[[Array], Array], mode: ArrayLike, cov: ArrayLike, *, order: int = 3
+) -> tuple[Array, Array, float, Array]:
+    """The Gaussian of the improved proposal, fitted to a function at Gauss-Hermite nodes.
+
+    ``f`` is the target ``p(z | m, x) p(x | x_{t-1}, u)`` (up to a constant), ``N(mode, cov)`` its Laplace
+    approximation.  With the nodes ``x_j = mode + L u_j`` (``L L^T = cov``) and weights ``w_j``, the
+    ratios ``r_j = w_j f(x_j) / N(x_j; mode, cov)`` give (Grisetti et al. 2007, eqs. 14-16, 18, with the
+    sample points and weights of a quadrature rule)
+
+    * ``eta = sum_j r_j``, an estimate of ``int f(x) dx`` (the weight factor of the particle),
+    * ``mean = sum_j r_j x_j / eta``, ``cov' = sum_j r_j (x_j - mean)(x_j - mean)^T / eta``.
+
+    They are exact when ``f`` is proportional to a Gaussian with covariance ``cov``, whatever its mean
+    within the nodes' reach.
+
+    Parameters
+    ----------
+    log_f : callable
+        ``(K, 3) -> (K,)`` log of the target at poses.
+    mode : array_like, shape (3,)
+    cov : array_like, shape (3, 3)
+        Positive definite.
+    order : int
+        Nodes per axis.
+
+    Returns
+    -------
+    mean : ndarray, shape (3,)
+    cov : ndarray, shape (3, 3)
+    log_eta : float
+    points : ndarray, shape (K, 3)
+        The nodes.
+    """
+    m = np.ascontiguousarray(mode, dtype=np.float64)
+    c = np.asarray(cov, dtype=np.float64)
+    if m.shape != (3,):
+        raise ValueError(f"mode: expected shape (3,), got {m.shape}")
+    if c.shape != (3, 3) or not np.allclose(c, c.T):
+        raise ValueError(f"cov: expected a symmetric (3, 3) matrix, got shape {c.shape}")
+    L = np.empty((3, 3))
+    if not _chol3(np.ascontiguousarray(c), L):
+        raise ValueError("cov: not positive definite")
+    u, lw = hermite_nodes(order)
+    pts = np.empty((u.shape[0], 3))
+    _hermite_points(m, L, u, pts)
+    vals = np.ascontiguousarray(log_f(pts.copy()), dtype=np.float64)
+    if vals.shape != (u.shape[0],) or not np.all(np.isfinite(vals)):
+        raise ValueError(f"log_f: expected {u.shape[0]} finite values, got shape {vals.shape}")
+    mean = np.empty(3)
+    cv = np.empty((3, 3))
+    lse = _hermite_moments(pts, vals, u, lw, L, mean, cv, np.empty(u.shape[0]))
+    return mean, cv, float(lse), pts
 
 
 def gaussian_from_samples(points: ArrayLike, log_values: ArrayLike) -> tuple[Array, Array, float]:

@@ -1,0 +1,516 @@
+"""Experiments of docs/marginal.md: marginal vs path-space particle filters and scores.
+
+Subcommands (each writes ``<out>/marginal_<name>.json`` and, where it draws, PNGs to ``--docs``):
+
+``filters``
+    Kitagawa's growth model (T = 100) and stochastic volatility (T = 1000): over ``--runs``
+    seeded runs on one simulated data set per model, the variance of ``log p_hat(y_{1:T})`` and
+    of the filtered means, for the bootstrap PF, Pitt & Shephard's auxiliary PF, the path-space
+    PF with the adapted proposal, the MPF and the auxiliary MPF, at N = 100, 1000, 10000; and
+    the work-normalized variances (variance x seconds per run, the equal-time comparison when
+    the variance falls like 1/N).
+``score``
+    Variance over ``--runs`` seeds of the O(N) path-space and O(N^2) marginal score estimates of
+    an AR(1) + noise model as ``t`` grows to 5000; power-law exponents fitted over t = 500..5000
+    and plotted (Poyiadjis, Doucet & Singh 2011, Fig. 1).
+``robot``
+    Online estimation (recursive ML, marginal score, empirical-Fisher preconditioning) of the
+    odometry noise ``alpha`` and the beam model's ``sigma_hit`` and mixing weights of a robot
+    simulated in a room, from starting values 2x off, over 5000 steps.
+
+Run ``python benchmarks/marginal_experiments.py filters --runs 200`` etc.  Everything is seeded.
+The machine this was written on has 2 shared cores: run one subcommand at a time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pfslam.filters import AuxiliaryParticleFilter, ParticleFilter, ParticleState
+from pfslam.filters.kernels_n2 import CallableKernel, GaussianKernel, ScalarGaussianKernel
+from pfslam.filters.marginal import MarginalParticleFilter
+from pfslam.filters.score import LinearGaussianAR1, MarginalScore, PathScore, PowerStep, recursive_mle
+
+HERE = Path(__file__).resolve().parent
+LOG_2PI = math.log(2 * math.pi)
+
+
+def _log_normal(x, mean, var):
+    return -0.5 * (LOG_2PI + np.log(var) + (x - mean) ** 2 / var)
+
+
+# ============================================================================================
+# models
+# ============================================================================================
+
+
+class Kitagawa:
+    """x_t = x/2 + 25 x / (1 + x^2) + 8 cos(1.2 t) + v, v ~ N(0, 10); y = x^2 / 20 + w, w ~ N(0, 1).
+
+    Control = t.  Proposal: an EKF step linearized at each particle's predicted mean (a 1-D
+    Gaussian with a variance per particle); first-stage weights: its predictive likelihood.
+    """
+
+    Q = 10.0
+    R = 1.0
+    P0 = 5.0
+
+    @staticmethod
+    def f(x, t):
+        return 0.5 * x + 25.0 * x / (1.0 + x * x) + 8.0 * math.cos(1.2 * t)
+
+    def initial(self, N, rng):
+        return math.sqrt(self.P0) * rng.standard_normal((N, 1))
+
+    def transition(self, particles, t):
+        return GaussianKernel(self.f(particles, t), self.Q)
+
+    def log_likelihood(self, particles, y):
+        return _log_normal(float(y), particles[:, 0] ** 2 / 20.0, self.R)
+
+    def _ekf(self, particles, t, y):
+        m = self.f(particles[:, 0], t)
+        H = m / 10.0
+        S = H * H * self.Q + self.R
+        K = self.Q * H / S
+        return m, S, m + K * (float(y) - m * m / 20.0), self.Q * self.R / S
+
+    def proposal(self, particles, t, y):
+        _, _, mean, var = self._ekf(particles, t, y)
+        return ScalarGaussianKernel(mean, var)
+
+    def log_aux(self, particles, t, y):
+        m, S, _, _ = self._ekf(particles, t, y)
+        return _log_normal(float(y), m * m / 20.0, S)
+
+    def simulate(self, T, rng):
+        x = np.empty(T + 1)
+        y = np.empty(T)
+        x[0] = math.sqrt(self.P0) * rng.standard_normal()
+        for t in range(1, T + 1):
+            x[t] = self.f(x[t - 1], t) + math.sqrt(self.Q) * rng.standard_normal()
+            y[t - 1] = x[t] ** 2 / 20.0 + math.sqrt(self.R) * rng.standard_normal()
+        return x, y
+
+
+class StochasticVolatility:
+    """x_t = 0.91 x_{t-1} + v, v ~ N(0, 1); y_t = 0.5 exp(x_t / 2) w, w ~ N(0, 1); x_0 stationary.
+
+    Proposal: the prior times a second-order expansion of ``log g`` at the mean prediction
+    ``mu_bar`` (Pitt & Shephard 1999, sec. 3.2), curvature capped at 0.5 so the weights have finite
+    variance; the variance is shared by all particles, so the fast sums apply.  First-stage
+    weights: the expansion integrated against the prior.
+    """
+
+    phi = 0.91
+    beta2 = 0.25  # (0.5)^2
+
+    def initial(self, N, rng):
+        return rng.standard_normal((N, 1)) / math.sqrt(1 - self.phi**2)
+
+    def transition(self, particles, t=None):
+        return GaussianKernel(self.phi * particles, 1.0)
+
+    def log_likelihood(self, particles, y):
+        x = particles[:, 0]
+        return -0.5 * (LOG_2PI + math.log(self.beta2) + x + float(y) ** 2 / self.beta2 * np.exp(-x))
+
+    def _expansion(self, particles, y):
+        mu = self.phi * particles[:, 0]
+        mbar = float(mu.mean())
+        c = float(y) ** 2 / self.beta2 * math.exp(-mbar)  # -d2 log g at mbar
+        a = -0.5 + 0.5 * c  # d log g at mbar
+        b = min(c * 0.5, 0.5)
+        return mu, mbar, a, b
+
+    def proposal(self, particles, t, y):
+        mu, mbar, a, b = self._expansion(particles, y)
+        return GaussianKernel(((mu + a + b * mbar) / (1.0 + b))[:, None], 1.0 / (1.0 + b))
+
+    def log_aux(self, particles, t, y):
+        mu, mbar, a, b = self._expansion(particles, y)
+        cj = mu - mbar
+        return (a + cj) ** 2 / (2 * (1 + b)) - cj**2 / 2 - 0.5 * math.log(1 + b)
+
+    def simulate(self, T, rng):
+        x = np.empty(T + 1)
+        x[0] = rng.standard_normal() / math.sqrt(1 - self.phi**2)
+        for t in range(1, T + 1):
+            x[t] = self.phi * x[t - 1] + rng.standard_normal()
+        return x, 0.5 * np.exp(x[1:] / 2) * rng.standard_normal(T)
+
+
+# ============================================================================================
+# filters experiment
+# ============================================================================================
+
+
+def _run_filter(
+    kind: str, model: Any, y: np.ndarray, N: int, seed: int
+) -> tuple[float, np.ndarray, float, float]:
+    """One run -> (log-likelihood, filtered means (T,), wall s, cpu s)."""
+    rng = np.random.default_rng(seed)
+    T = len(y)
+    ts = list(range(1, T + 1))
+    x0 = model.initial(N, rng)
+    t0, c0 = time.perf_counter(), time.thread_time()
+    if kind in ("bootstrap", "apf"):
+
+        def propose(p, t, rng):
+            k = model.transition(p, t)
+            return k.sample(np.arange(p.shape[0]), rng)
+
+        if kind == "bootstrap":
+            pf = ParticleFilter(propose=propose, log_weight=model.log_likelihood)
+        else:
+            pf = AuxiliaryParticleFilter(
+                log_aux=model.log_aux, propose=propose, log_weight=model.log_likelihood
+            )
+        st = ParticleState.initial(x0)
+        means = np.empty(T)
+        for k, s in enumerate(pf.run(st, ts, list(y), rng)):
+            means[k] = float(s.W @ s.particles[:, 0])
+            st = s
+    else:
+        marginal = kind != "pf-adapted"
+        method = "exact" if N <= 1000 else "auto"
+        pf = MarginalParticleFilter(model, auxiliary=(kind == "ampf"), marginal=marginal, method=method)
+        st = ParticleState.initial(x0)
+        means = np.empty(T)
+        for k, s in enumerate(pf.run(st, ts, list(y), rng)):
+            means[k] = float(s.W @ s.particles[:, 0])
+            st = s
+    return st.log_likelihood, means, time.perf_counter() - t0, time.thread_time() - c0
+
+
+def cmd_filters(args) -> dict:
+    models = {"kitagawa": (Kitagawa(), 100), "sv": (StochasticVolatility(), 1000)}
+    kinds = ["bootstrap", "apf", "pf-adapted", "mpf", "ampf"]
+    Ns = [int(n) for n in args.N]
+    out: dict = {"runs": {}, "settings": {"N": Ns, "kinds": kinds}}
+    for name, (model, T) in models.items():
+        if args.models and name not in args.models:
+            continue
+        _, y = model.simulate(T, np.random.default_rng(2005))
+        res = {}
+        for N in Ns:
+            runs = args.runs if N < 10_000 else args.runs_large
+            for kind in kinds:
+                lls, means, walls, cpus = [], [], [], []
+                _run_filter(kind, model, y[:3], min(N, 200), 0)  # warm-up (compile / caches)
+                for r in range(runs):
+                    ll, m, w, c = _run_filter(kind, model, y, N, 10_000 + r)
+                    lls.append(ll)
+                    means.append(m)
+                    walls.append(w)
+                    cpus.append(c)
+                lls_a, means_a = np.array(lls), np.array(means)
+                rec = {
+                    "runs": runs,
+                    "ll_mean": float(lls_a.mean()),
+                    "ll_var": float(lls_a.var(ddof=1)),
+                    "mean_var": float(means_a.var(axis=0, ddof=1).mean()),
+                    "wall_s": float(np.mean(walls)),
+                    "cpu_s": float(np.mean(cpus)),
+                }
+                rec["ll_var_x_cpu"] = rec["ll_var"] * rec["cpu_s"]
+                rec["mean_var_x_cpu"] = rec["mean_var"] * rec["cpu_s"]
+                res[f"{kind}@{N}"] = rec
+                print(name, kind, N, json.dumps({k: round(v, 5) for k, v in rec.items()}), flush=True)
+        out["runs"][name] = res
+    return out
+
+
+# ============================================================================================
+# score variance growth
+# ============================================================================================
+
+
+def cmd_score(args) -> dict:
+    model = LinearGaussianAR1(phi=0.8, q=1.0, r=1.0)
+    T = args.T
+    _, y = model.simulate(T, np.random.default_rng(2011))
+    grid = np.arange(args.every, T + 1, args.every)
+    scores = {"path": [], "marginal": []}
+    t0 = time.perf_counter()
+    for r in range(args.runs):
+        for name, cls in (("path", PathScore), ("marginal", MarginalScore)):
+            rng = np.random.default_rng(20_000 + r)
+            sf = cls(model)
+            st = sf.initial(args.N, rng)
+            rec = []
+            for st in sf.run(st, None, y, rng):  # noqa: B020 - the states are consumed in order
+                if st.t % args.every == 0:
+                    rec.append(st.score.copy())
+            scores[name].append(rec)
+        print(f"run {r + 1}/{args.runs} ({time.perf_counter() - t0:.0f} s)", flush=True)
+    out: dict = {"T": T, "N": args.N, "runs": args.runs, "t": grid.tolist(), "params": ["phi", "q", "r"]}
+    fit = (grid >= 500) & (grid <= 5000)
+    for name, s in scores.items():
+        v = np.array(s).var(axis=0, ddof=1)  # (len(grid), 3)
+        out[f"{name}_var"] = v.tolist()
+        ex = [float(np.polyfit(np.log(grid[fit]), np.log(v[fit, k]), 1)[0]) for k in range(3)]
+        out[f"{name}_exponent"] = ex
+        print(name, "exponents (phi, q, r):", np.round(ex, 2), flush=True)
+    if args.docs:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, axes = plt.subplots(1, 3, figsize=(12, 3.6), constrained_layout=True)
+        for k, (ax, p) in enumerate(zip(axes, out["params"], strict=True)):
+            for name, style in (("path", "o-"), ("marginal", "s-")):
+                v = np.array(out[f"{name}_var"])[:, k]
+                ax.loglog(grid, v, style, ms=3, label=f"{name} (slope {out[f'{name}_exponent'][k]:.2f})")
+            ax.loglog(grid, v[0] * (grid / grid[0]), "k:", lw=0.8, label="slope 1")
+            ax.loglog(
+                grid, np.array(out["path_var"])[0, k] * (grid / grid[0]) ** 2, "k--", lw=0.8, label="slope 2"
+            )
+            ax.set_title(f"Var of score estimate, d/d{p}")
+            ax.set_xlabel("t")
+            ax.legend(fontsize=7)
+        fig.savefig(Path(args.docs) / "marginal_score_variance.png", dpi=110)
+    return out
+
+
+# ============================================================================================
+# robot parameter estimation
+# ============================================================================================
+
+
+@dataclass(frozen=True)
+class RobotModel:
+    """MCL model with parameters theta = (log a1..a4, log sigma_hit, eta_short, eta_max, eta_rand).
+
+    Mixing weights z = softmax(0, eta_short, eta_max, eta_rand) (z_hit is the reference).  The
+    gradients are those of the models (OdometryMotionModel.grad_log_prob_alpha,
+    BeamModel.grad_log_likelihood) through the chain rule of this parametrization.
+    """
+
+    theta: np.ndarray
+    walls: np.ndarray
+    angles: np.ndarray
+    max_range: float
+    lambda_short: float = 0.1
+
+    @staticmethod
+    def pack(alpha, sigma, z) -> np.ndarray:
+        z = np.asarray(z, dtype=np.float64)
+        return np.concatenate([np.log(alpha), [math.log(sigma)], np.log(z[1:] / z[0])])
+
+    def unpack(self):
+        th = self.theta
+        alpha = np.exp(th[:4])
+        sigma = math.exp(th[4])
+        e = np.concatenate([[0.0], th[5:8]])
+        z = np.exp(e - e.max())
+        return alpha, sigma, z / z.sum()
+
+    def with_theta(self, theta):
+        return RobotModel(np.asarray(theta, dtype=np.float64), self.walls, self.angles, self.max_range)
+
+    @property
+    def motion(self):
+        from pfslam.models import OdometryMotionModel
+
+        return OdometryMotionModel(tuple(self.unpack()[0]))
+
+    @property
+    def beam(self):
+        from pfslam.models import BeamModel
+
+        _, s, z = self.unpack()
+        return BeamModel(
+            z_hit=z[0], z_short=z[1], z_max=z[2], z_rand=z[3], sigma_hit=s,
+            lambda_short=self.lambda_short, max_range=self.max_range,
+        )  # fmt: skip
+
+    def expected(self, poses):
+        from pfslam.sim import cast_segments
+
+        e = cast_segments(poses, self.angles, self.walls)
+        return np.where(np.isfinite(e), np.minimum(e, self.max_range), self.max_range)
+
+    # filter interface
+    def transition(self, particles, u):
+        mm = self.motion
+        return CallableKernel(
+            lambda new, old: mm.log_prob(new, old, u),
+            particles,
+            sampler=lambda old, rng: mm.sample(old, u, rng),
+        )
+
+    def log_likelihood(self, particles, z):
+        return self.beam.log_likelihood(self.expected(particles), z)
+
+    def grad_log_transition(self, new, old, u):
+        alpha = self.unpack()[0]
+        g = self.motion.grad_log_prob_alpha(new, old, u) * alpha
+        return np.concatenate([g, np.zeros(g.shape[:-1] + (4,))], axis=-1)
+
+    def grad_log_likelihood(self, particles, z):
+        _, s, zz = self.unpack()
+        g = self.beam.grad_log_likelihood(self.expected(particles), z)  # (N, 5)
+        gz = g[:, :4]
+        mean = gz @ zz
+        deta = zz[1:][None, :] * (gz[:, 1:] - mean[:, None])
+        return np.concatenate([np.zeros((g.shape[0], 4)), (g[:, 4] * s)[:, None], deta], axis=-1)
+
+
+def _room() -> np.ndarray:
+    """A 10 m x 8 m room with an inner wall and two boxes (segments x1 y1 x2 y2)."""
+    segs = [
+        [0, 0, 10, 0], [10, 0, 10, 8], [10, 8, 0, 8], [0, 8, 0, 0],  # outer walls
+        [4, 8, 4, 5.5],  # inner wall from the top
+        [7, 2, 8, 2], [8, 2, 8, 3], [8, 3, 7, 3], [7, 3, 7, 2],  # box
+        [2, 1.5, 2.6, 1.5], [2.6, 1.5, 2.6, 2.4], [2.6, 2.4, 2, 2.4], [2, 2.4, 2, 1.5],  # box
+    ]  # fmt: skip
+    return np.asarray(segs, dtype=np.float64)
+
+
+def _simulate_robot(T: int, truth: RobotModel, rng: np.random.Generator):
+    """Controls (measured increments) and scans; true poses from the motion model."""
+    from pfslam.geometry import wrap_angle
+
+    safe_lo, safe_hi = np.array([0.8, 0.8]), np.array([9.2, 7.2])
+    waypoints = [np.array([1.5, 4.0]), np.array([6.0, 6.5]), np.array([8.8, 5.0]), np.array([5.5, 1.0])]
+    pose = np.array([1.5, 4.0, 0.0])
+    motion, beam = truth.motion, truth.beam
+    us, zs, poses = [], [], [pose.copy()]
+    goal = waypoints[1]
+    for _ in range(T):
+        d = goal - pose[:2]
+        if np.hypot(*d) < 0.6:
+            goal = waypoints[rng.integers(len(waypoints))] + rng.normal(size=2) * 0.4
+            goal = np.clip(goal, safe_lo + 0.3, safe_hi - 0.3)
+            d = goal - pose[:2]
+        head = wrap_angle(math.atan2(d[1], d[0]) - pose[2])
+        rot1 = float(np.clip(0.5 * head + rng.normal() * 0.15, -0.6, 0.6))
+        trans = float(rng.uniform(0.05, 0.3))
+        rot2 = float(rng.normal() * 0.15)
+        # the increment as a pose in the robot frame (what odometry reports)
+        u = np.array([trans * math.cos(rot1), trans * math.sin(rot1), wrap_angle(rot1 + rot2)])
+        new = motion.sample(pose[None], u, rng)[0]
+        if np.any(new[:2] < safe_lo) or np.any(new[:2] > safe_hi) or (3.6 < new[0] < 4.4 and new[1] > 5.1):
+            # would leave the safe area: turn on the spot instead (pure rotation)
+            u = np.array([0.0, 0.0, 0.8 if rng.random() < 0.5 else -0.8])
+            new = motion.sample(pose[None], u, rng)[0]
+        pose = new
+        z = beam.sample(truth.expected(pose[None])[0], rng)
+        us.append(u)
+        zs.append(z)
+        poses.append(pose.copy())
+    return us, zs, np.array(poses)
+
+
+def cmd_robot(args) -> dict:
+    alpha = np.array([0.10, 0.02, 0.10, 0.02])
+    sigma = 0.10
+    z = np.array([0.80, 0.05, 0.05, 0.10])
+    angles = np.linspace(-math.pi, math.pi, args.beams, endpoint=False)
+    truth = RobotModel(RobotModel.pack(alpha, sigma, z), _room(), angles, 8.0)
+    us, zs, poses = _simulate_robot(args.T, truth, np.random.default_rng(7))
+    z0 = z.copy()
+    z0[1:] *= 2.0
+    z0 /= z0.sum()
+    theta0 = RobotModel.pack(2 * alpha, 2 * sigma, z0)
+
+    class Init:
+        def __init__(self, m):
+            self.m = m
+
+        def __getattr__(self, k):
+            return getattr(self.m, k)
+
+        def initial(self, N, rng):
+            return poses[0] + rng.normal(size=(N, 3)) * np.array([0.05, 0.05, 0.02])
+
+        def with_theta(self, th):
+            return Init(self.m.with_theta(th))
+
+    t0 = time.perf_counter()
+    res = recursive_mle(
+        Init(truth.with_theta(theta0)), theta0, us, zs, np.random.default_rng(8), N=args.N,
+        step=PowerStep(1.0 / args.t0, 1.0, args.t0), direction="fisher", burn_in=args.burn_in, max_step=0.05,
+    )  # fmt: skip
+    wall = time.perf_counter() - t0
+    est = truth.with_theta(res.theta).unpack()
+    true_vec = np.concatenate([alpha, [sigma], z])
+    est_vec = np.concatenate([est[0], [est[1]], est[2]])
+    names = ["a1", "a2", "a3", "a4", "sigma_hit", "z_hit", "z_short", "z_max", "z_rand"]
+    rel = (est_vec - true_vec) / true_vec
+    path = np.array(
+        [np.concatenate([m[0], [m[1]], m[2]]) for m in (truth.with_theta(p).unpack() for p in res.path)]
+    )
+    out = {
+        "T": args.T, "N": args.N, "beams": args.beams, "wall_s": wall, "names": names,
+        "true": true_vec.tolist(), "start": path[0].tolist(), "estimate": est_vec.tolist(),
+        "rel_error": rel.tolist(), "within_10pct": [bool(abs(r) <= 0.1) for r in rel],
+        "path_every_100": path[::100].tolist(),
+    }  # fmt: skip
+    for n, tv, ev, r in zip(names, true_vec, est_vec, rel, strict=True):
+        print(f"{n:10s} true {tv:.4f} est {ev:.4f} rel {r:+.3f}", flush=True)
+    if args.docs:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, axes = plt.subplots(3, 3, figsize=(11, 7), constrained_layout=True, sharex=True)
+        for k, ax in enumerate(axes.ravel()):
+            ax.plot(path[:, k], lw=1)
+            ax.axhline(true_vec[k], color="k", ls="--", lw=0.8)
+            ax.axhspan(0.9 * true_vec[k], 1.1 * true_vec[k], color="g", alpha=0.15)
+            ax.set_title(names[k])
+        for ax in axes[-1]:
+            ax.set_xlabel("step")
+        fig.savefig(Path(args.docs) / "marginal_robot_estimation.png", dpi=100)
+    return out
+
+
+# ============================================================================================
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default=str(HERE / "results"), help="folder of the JSON results")
+    ap.add_argument("--docs", default=str(HERE.parent / "docs"), help="folder of the figures ('' for none)")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    p = sub.add_parser("filters")
+    p.add_argument("--runs", type=int, default=200)
+    p.add_argument("--runs-large", type=int, default=20, help="runs at N >= 10000")
+    p.add_argument("--N", nargs="+", default=["100", "1000", "10000"])
+    p.add_argument("--models", nargs="*", default=[])
+    p = sub.add_parser("score")
+    p.add_argument("--runs", type=int, default=50)
+    p.add_argument("--T", type=int, default=5000)
+    p.add_argument("--N", type=int, default=100)
+    p.add_argument("--every", type=int, default=250)
+    p = sub.add_parser("robot")
+    p.add_argument("--T", type=int, default=5000)
+    p.add_argument("--N", type=int, default=200)
+    p.add_argument("--beams", type=int, default=36)
+    p.add_argument("--t0", type=float, default=100.0)
+    p.add_argument("--burn-in", type=int, default=100)
+    args = ap.parse_args(argv)
+    fn = {"filters": cmd_filters, "score": cmd_score, "robot": cmd_robot}[args.cmd]
+    t0 = time.perf_counter()
+    res = fn(args)
+    res["total_wall_s"] = round(time.perf_counter() - t0, 1)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"marginal_{args.cmd}.json").write_text(json.dumps(res, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
