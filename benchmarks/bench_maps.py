@@ -134,7 +134,9 @@ def run(repeats: int = 5) -> dict:
 
     t_long = _best(lambda: insert_long(OccupancyGrid.empty(70.0, 70.0, res, origin=(-15.0, -20.0))), 2)
 
+    sim = sim_office(repeats)
     return {
+        **sim,
         "grid_cells": [int(occ.shape[0]), int(occ.shape[1])],
         "resolution_m": res,
         "max_range_m": max_range,
@@ -148,6 +150,42 @@ def run(repeats: int = 5) -> dict:
         "insert_scans_per_s_growing": n_scans / t_grow,
         "insert_scans_per_s_uniform_0_30m": 200 / t_long,
         "beams_per_scan": int(angles.size),
+    }
+
+
+def sim_office(repeats: int = 5) -> dict:
+    """The same two figures in the simulator's office (``pfslam.sim.make_office(0)``, 40 m x 30 m): rays
+    cast from the poses of a simulated run, and that run's own 360-beam scans (30 m max range)
+    inserted one call per scan."""
+    from pfslam.sim import make_office, simulate
+
+    res, max_range = 0.05, 30.0
+    world = make_office(0)
+    grid = world.to_grid(res)
+    occ = grid.occupied_mask()
+    result = simulate(0, world=world, n_loops=1)
+    scans = result.scans
+    angles = scans[0].angles
+    from pfslam.geometry import compose
+
+    poses = compose(result.true_poses, result.laser_offset)
+    index = free_square_index(occ)
+    cast_rays(occ, grid.origin, res, poses[:4], angles, max_range, index=index)
+    t_cast = _best(lambda: cast_rays(occ, grid.origin, res, poses, angles, max_range, index=index), repeats)
+    ranges = cast_rays(occ, grid.origin, res, poses, angles, max_range, index=index)
+    n = min(1000, len(scans))
+
+    def insert(g):
+        for k in range(n):
+            g.insert_scan(poses[k], scans[k].ranges, angles, max_range)
+
+    b = grid.bounds
+    t_ins = _best(lambda: insert(OccupancyGrid.empty(b[2] - b[0], b[3] - b[1], res, origin=b[:2])), repeats)
+    return {
+        "sim_office_cast_rays_per_s": poses.shape[0] * angles.size / t_cast,
+        "sim_office_mean_range_m": float(ranges.mean()),
+        "sim_office_insert_scans_per_s": n / t_ins,
+        "sim_office_scans": n,
     }
 
 

@@ -104,10 +104,10 @@ class Kitagawa:
 class StochasticVolatility:
     """x_t = 0.91 x_{t-1} + v, v ~ N(0, 1); y_t = 0.5 exp(x_t / 2) w, w ~ N(0, 1); x_0 stationary.
 
-    Proposal: the prior times a second-order expansion of ``log g`` at the mean prediction
-    ``mu_bar`` (Pitt & Shephard 1999, sec. 3.2), curvature capped at 0.5 so the weights have finite
-    variance; the variance is shared by all particles, so the fast sums apply.  First-stage
-    weights: the expansion integrated against the prior.
+    Proposal: centred on the mode of ``g(y | x) f(x | x_{t-1}^j)`` of each particle (the log is
+    concave; damped Newton), with one variance for all particles (the median Laplace curvature,
+    capped at 1.5 so the proposal is never much narrower than the target), so the fast sums
+    apply.  First-stage weights: the Laplace approximation of ``p(y_t | x_{t-1}^j)``.
     """
 
     phi = 0.91
@@ -123,22 +123,27 @@ class StochasticVolatility:
         x = particles[:, 0]
         return -0.5 * (LOG_2PI + math.log(self.beta2) + x + float(y) ** 2 / self.beta2 * np.exp(-x))
 
-    def _expansion(self, particles, y):
+    def _modes(self, particles, y):
+        """Mode and curvature of prior x likelihood for each particle (damped Newton, concave)."""
         mu = self.phi * particles[:, 0]
-        mbar = float(mu.mean())
-        c = float(y) ** 2 / self.beta2 * math.exp(-mbar)  # -d2 log g at mbar
-        a = -0.5 + 0.5 * c  # d log g at mbar
-        b = min(c * 0.5, 0.5)
-        return mu, mbar, a, b
+        k = float(y) ** 2 / self.beta2
+        x = mu.copy()
+        for _ in range(12):
+            e = k * np.exp(-x)
+            h = -(x - mu) - 0.5 + 0.5 * e
+            x = x + np.clip(h / (1.0 + 0.5 * e), -3.0, 3.0)
+        return mu, x, 1.0 + 0.5 * k * np.exp(-x)
 
     def proposal(self, particles, t, y):
-        mu, mbar, a, b = self._expansion(particles, y)
-        return GaussianKernel(((mu + a + b * mbar) / (1.0 + b))[:, None], 1.0 / (1.0 + b))
+        # per-particle Laplace modes; one shared variance: the median curvature, capped at 1.5
+        _, mode, prec = self._modes(particles, y)
+        return GaussianKernel(mode[:, None], 1.0 / min(float(np.median(prec)), 1.5))
 
     def log_aux(self, particles, t, y):
-        mu, mbar, a, b = self._expansion(particles, y)
-        cj = mu - mbar
-        return (a + cj) ** 2 / (2 * (1 + b)) - cj**2 / 2 - 0.5 * math.log(1 + b)
+        # Laplace approximation of p(y | x_{t-1}) = int g(y | x) f(x | x_{t-1}) dx
+        mu, mode, prec = self._modes(particles, y)
+        lg = self.log_likelihood(mode[:, None], y)
+        return lg - 0.5 * (mode - mu) ** 2 - 0.5 * np.log(prec)
 
     def simulate(self, T, rng):
         x = np.empty(T + 1)
@@ -234,52 +239,81 @@ def cmd_filters(args) -> dict:
 # ============================================================================================
 
 
-def cmd_score(args) -> dict:
+def _score_curves(method: str, N: int, runs: int, y: np.ndarray, every: int) -> np.ndarray:
+    """Score estimates every ``every`` steps of ``runs`` seeded runs: ``(runs, T // every, 3)``."""
     model = LinearGaussianAR1(phi=0.8, q=1.0, r=1.0)
+    cls = PathScore if method == "path" else MarginalScore
+    t0 = time.perf_counter()
+    out = []
+    for r in range(runs):
+        rng = np.random.default_rng(20_000 + r)
+        sf = cls(model)
+        st = sf.initial(N, rng)
+        rec = []
+        for st in sf.run(st, None, y, rng):  # noqa: B020 - the states are consumed in order
+            if st.t % every == 0:
+                rec.append(st.score.copy())
+        out.append(rec)
+        print(f"{method} N={N}: run {r + 1}/{runs} ({time.perf_counter() - t0:.0f} s)", flush=True)
+    return np.array(out)
+
+
+def _exponents(grid: np.ndarray, v: np.ndarray, lo: int = 500, hi: int = 5000) -> list[float]:
+    fit = (grid >= lo) & (grid <= hi)
+    return [float(np.polyfit(np.log(grid[fit]), np.log(v[fit, k]), 1)[0]) for k in range(v.shape[1])]
+
+
+def cmd_score(args) -> dict:
+    """Variance curves of the configurations ``method:N`` in ``--configs``; merged into the JSON."""
     T = args.T
+    model = LinearGaussianAR1(phi=0.8, q=1.0, r=1.0)
     _, y = model.simulate(T, np.random.default_rng(2011))
     grid = np.arange(args.every, T + 1, args.every)
-    scores = {"path": [], "marginal": []}
-    t0 = time.perf_counter()
-    for r in range(args.runs):
-        for name, cls in (("path", PathScore), ("marginal", MarginalScore)):
-            rng = np.random.default_rng(20_000 + r)
-            sf = cls(model)
-            st = sf.initial(args.N, rng)
-            rec = []
-            for st in sf.run(st, None, y, rng):  # noqa: B020 - the states are consumed in order
-                if st.t % args.every == 0:
-                    rec.append(st.score.copy())
-            scores[name].append(rec)
-        print(f"run {r + 1}/{args.runs} ({time.perf_counter() - t0:.0f} s)", flush=True)
-    out: dict = {"T": T, "N": args.N, "runs": args.runs, "t": grid.tolist(), "params": ["phi", "q", "r"]}
-    fit = (grid >= 500) & (grid <= 5000)
-    for name, s in scores.items():
-        v = np.array(s).var(axis=0, ddof=1)  # (len(grid), 3)
-        out[f"{name}_var"] = v.tolist()
-        ex = [float(np.polyfit(np.log(grid[fit]), np.log(v[fit, k]), 1)[0]) for k in range(3)]
-        out[f"{name}_exponent"] = ex
-        print(name, "exponents (phi, q, r):", np.round(ex, 2), flush=True)
+    path = Path(args.out) / "marginal_score.json"
+    out: dict = {}
+    if path.exists():
+        out = json.loads(path.read_text())
+        if out.get("T") != T or out.get("every") != args.every or out.get("runs") != args.runs:
+            out = {}
+    out.update(
+        {"T": T, "every": args.every, "runs": args.runs, "t": grid.tolist(), "params": ["phi", "q", "r"]}
+    )
+    curves = out.setdefault("curves", {})
+    for cfg in args.configs:
+        method, n = cfg.split(":")
+        t0 = time.perf_counter()
+        v = _score_curves(method, int(n), args.runs, y, args.every).var(axis=0, ddof=1)
+        curves[cfg] = {"var": v.tolist(), "exponent": _exponents(grid, v), "wall_s": time.perf_counter() - t0}
+        print(cfg, "exponents (phi, q, r):", np.round(curves[cfg]["exponent"], 2), flush=True)
     if args.docs:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, axes = plt.subplots(1, 3, figsize=(12, 3.6), constrained_layout=True)
-        for k, (ax, p) in enumerate(zip(axes, out["params"], strict=True)):
-            for name, style in (("path", "o-"), ("marginal", "s-")):
-                v = np.array(out[f"{name}_var"])[:, k]
-                ax.loglog(grid, v, style, ms=3, label=f"{name} (slope {out[f'{name}_exponent'][k]:.2f})")
-            ax.loglog(grid, v[0] * (grid / grid[0]), "k:", lw=0.8, label="slope 1")
-            ax.loglog(
-                grid, np.array(out["path_var"])[0, k] * (grid / grid[0]) ** 2, "k--", lw=0.8, label="slope 2"
-            )
-            ax.set_title(f"Var of score estimate, d/d{p}")
-            ax.set_xlabel("t")
-            ax.legend(fontsize=7)
-        fig.savefig(Path(args.docs) / "marginal_score_variance.png", dpi=110)
+        _plot_score(out, Path(args.docs) / "marginal_score_variance.png")
     return out
+
+
+def _plot_score(out: dict, file: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    grid = np.array(out["t"])
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4), constrained_layout=True)
+    for k, (ax, p) in enumerate(zip(axes, out["params"], strict=True)):
+        for cfg, c in sorted(out["curves"].items()):
+            v = np.array(c["var"])[:, k]
+            style = "s-" if cfg.startswith("marginal") else "o-"
+            ax.loglog(grid, v, style, ms=3, label=f"{cfg} (slope {c['exponent'][k]:.2f})")
+        ref = np.array(next(iter(out["curves"].values()))["var"])[0, k]
+        ax.loglog(grid, ref * (grid / grid[0]), "k:", lw=0.8, label="slope 1")
+        ax.loglog(grid, ref * (grid / grid[0]) ** 2, "k--", lw=0.8, label="slope 2")
+        ax.axvspan(500, 5000, color="0.9", zorder=0)
+        ax.set_title(f"variance of the score estimate, d/d{p}")
+        ax.set_xlabel("t")
+        ax.legend(fontsize=7)
+    fig.suptitle(
+        f"AR(1) + noise, {out['runs']} seeded runs on one data set; slopes fitted over t = 500..5000"
+    )
+    fig.savefig(file, dpi=100)
 
 
 # ============================================================================================
@@ -440,25 +474,35 @@ def cmd_robot(args) -> dict:
     t0 = time.perf_counter()
     res = recursive_mle(
         Init(truth.with_theta(theta0)), theta0, us, zs, np.random.default_rng(8), N=args.N,
-        step=PowerStep(1.0 / args.t0, 1.0, args.t0), direction="fisher", burn_in=args.burn_in, max_step=0.05,
+        step=PowerStep(args.gain / args.t0, args.kappa, args.t0), direction="fisher", burn_in=args.burn_in,
+        max_step=0.05,
     )  # fmt: skip
     wall = time.perf_counter() - t0
-    est = truth.with_theta(res.theta).unpack()
+
+    def natural(th):
+        a, s, zz = truth.with_theta(th).unpack()
+        return np.concatenate([a, [s], zz])
+
     true_vec = np.concatenate([alpha, [sigma], z])
-    est_vec = np.concatenate([est[0], [est[1]], est[2]])
+    est_vec = natural(res.theta)
+    avg_vec = natural(res.theta_avg)  # Polyak-Ruppert average of the second half (in theta space)
     names = ["a1", "a2", "a3", "a4", "sigma_hit", "z_hit", "z_short", "z_max", "z_rand"]
     rel = (est_vec - true_vec) / true_vec
+    rel_avg = (avg_vec - true_vec) / true_vec
     path = np.array(
         [np.concatenate([m[0], [m[1]], m[2]]) for m in (truth.with_theta(p).unpack() for p in res.path)]
     )
     out = {
-        "T": args.T, "N": args.N, "beams": args.beams, "wall_s": wall, "names": names,
+        "T": args.T, "N": args.N, "beams": args.beams, "gain": args.gain, "kappa": args.kappa, "t0": args.t0,
+        "wall_s": wall, "names": names,
         "true": true_vec.tolist(), "start": path[0].tolist(), "estimate": est_vec.tolist(),
         "rel_error": rel.tolist(), "within_10pct": [bool(abs(r) <= 0.1) for r in rel],
+        "estimate_avg": avg_vec.tolist(), "rel_error_avg": rel_avg.tolist(),
+        "within_10pct_avg": [bool(abs(r) <= 0.1) for r in rel_avg],
         "path_every_100": path[::100].tolist(),
     }  # fmt: skip
-    for n, tv, ev, r in zip(names, true_vec, est_vec, rel, strict=True):
-        print(f"{n:10s} true {tv:.4f} est {ev:.4f} rel {r:+.3f}", flush=True)
+    for n, tv, ev, r, av, ra in zip(names, true_vec, est_vec, rel, avg_vec, rel_avg, strict=True):
+        print(f"{n:10s} true {tv:.4f} final {ev:.4f} ({r:+.3f})  averaged {av:.4f} ({ra:+.3f})", flush=True)
     if args.docs:
         import matplotlib
 
@@ -468,6 +512,7 @@ def cmd_robot(args) -> dict:
         fig, axes = plt.subplots(3, 3, figsize=(11, 7), constrained_layout=True, sharex=True)
         for k, ax in enumerate(axes.ravel()):
             ax.plot(path[:, k], lw=1)
+            ax.axhline(avg_vec[k], color="r", lw=0.8, ls=":")
             ax.axhline(true_vec[k], color="k", ls="--", lw=0.8)
             ax.axhspan(0.9 * true_vec[k], 1.1 * true_vec[k], color="g", alpha=0.15)
             ax.set_title(names[k])
@@ -493,14 +538,23 @@ def main(argv=None) -> int:
     p = sub.add_parser("score")
     p.add_argument("--runs", type=int, default=50)
     p.add_argument("--T", type=int, default=5000)
-    p.add_argument("--N", type=int, default=100)
     p.add_argument("--every", type=int, default=250)
+    p.add_argument(
+        "--configs",
+        nargs="+",
+        default=["path:100", "marginal:100"],
+        help="method:N, method in {path, marginal}",
+    )
     p = sub.add_parser("robot")
     p.add_argument("--T", type=int, default=5000)
     p.add_argument("--N", type=int, default=200)
     p.add_argument("--beams", type=int, default=36)
     p.add_argument("--t0", type=float, default=100.0)
-    p.add_argument("--burn-in", type=int, default=100)
+    p.add_argument("--burn-in", type=int, default=50)
+    p.add_argument(
+        "--gain", type=float, default=20.0, help="step gamma_t = gain / (t0 + t)^kappa * t0^(kappa-1)"
+    )
+    p.add_argument("--kappa", type=float, default=0.7)
     args = ap.parse_args(argv)
     fn = {"filters": cmd_filters, "score": cmd_score, "robot": cmd_robot}[args.cmd]
     t0 = time.perf_counter()

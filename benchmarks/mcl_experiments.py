@@ -57,7 +57,7 @@ TRACKING = dict(
     update_min_a=0.0,
     extra_noise=[(0.5, 0.05, 0.03), (0.1, 0.3, 0.1)],
     alpha_slow=0.001,
-    alpha_fast=0.1,
+    alpha_fast=0.2,
     inject_threshold=0.5,
     min_ess=0.1,
 )
@@ -100,8 +100,15 @@ def pick_resolution(ref: np.ndarray, margin: float = 10.0) -> float:
     return RESOLUTIONS[-1]
 
 
-def build_map(scans: list[LaserScan], ref: np.ndarray, *, resolution: float | None = None,
-              max_insert_range: float = 20.0, l_occ: float = 3.0, l_free: float = -0.4) -> OccupancyGrid:
+def build_map(
+    scans: list[LaserScan],
+    ref: np.ndarray,
+    *,
+    resolution: float | None = None,
+    max_insert_range: float = 20.0,
+    l_occ: float = 3.0,
+    l_free: float = -0.4,
+) -> OccupancyGrid:
     """Occupancy grid from the reference poses of the even keyframes (laser pose = FLASER pose).
 
     Log-odds mapping with known poses (``OccupancyGrid.insert_scan``); ``l_occ = 3`` keeps a wall
@@ -115,11 +122,21 @@ def build_map(scans: list[LaserScan], ref: np.ndarray, *, resolution: float | No
     pts = ref[even, :2]
     lo = pts.min(axis=0) - 10.0
     hi = pts.max(axis=0) + 10.0
-    grid = OccupancyGrid.empty(hi[0] - lo[0], hi[1] - lo[1], resolution, origin=np.floor(lo / resolution) * resolution)
+    grid = OccupancyGrid.empty(
+        hi[0] - lo[0], hi[1] - lo[1], resolution, origin=np.floor(lo / resolution) * resolution
+    )
     for k in even:
         s = scans[k]
-        grid.insert_scan(ref[k], s.ranges, s.angles, s.max_range, max_insert_range=max_insert_range, grow=True,
-                         l_occ=l_occ, l_free=l_free)
+        grid.insert_scan(
+            ref[k],
+            s.ranges,
+            s.angles,
+            s.max_range,
+            max_insert_range=max_insert_range,
+            grow=True,
+            l_occ=l_occ,
+            l_free=l_free,
+        )
     return grid
 
 
@@ -135,8 +152,14 @@ def make_filter(grid: OccupancyGrid, max_range: float, **overrides) -> MCL:
     sensor = LikelihoodFieldModel(sigma_hit=SIGMA_HIT, z_hit=0.95, z_rand=0.05, max_range=max_range)
     coarse = LikelihoodFieldModel(sigma_hit=SIGMA_COARSE, z_hit=0.95, z_rand=0.05, max_range=max_range)
     view = MapView.from_grid(grid, occupied_thresh=OCC_THRESH, free_thresh=FREE_THRESH)
-    return MCL(view, OdometryMotionModel(ALPHA), sensor, coarse_sensor_model=coarse, laser_offset=(0.0, 0.0, 0.0),
-               **kw)
+    return MCL(
+        view,
+        OdometryMotionModel(ALPHA),
+        sensor,
+        coarse_sensor_model=coarse,
+        laser_offset=(0.0, 0.0, 0.0),
+        **kw,
+    )
 
 
 def errors(est: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -146,13 +169,21 @@ def errors(est: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def rebased(scans: list[LaserScan], start: int, stop: int, anchor_odom: np.ndarray) -> list[np.ndarray]:
-    """Odometry of keyframes ``start..stop-1`` re-expressed so that keyframe ``start`` reads ``anchor_odom``."""
+    """Odometry of keyframes ``start .. stop-1``, re-expressed so that keyframe ``start`` reads
+    ``anchor_odom``."""
     o0 = scans[start].laser_pose
     return [compose(anchor_odom, between(o0, scans[k].laser_pose)) for k in range(start, stop)]
 
 
-def converged_at(pos_err: np.ndarray, head_err: np.ndarray, scored: np.ndarray, *, hold: int,
-                 tol_xy: float = 0.3, tol_th: float = math.radians(10.0)) -> int:
+def converged_at(
+    pos_err: np.ndarray,
+    head_err: np.ndarray,
+    scored: np.ndarray,
+    *,
+    hold: int,
+    tol_xy: float = 0.3,
+    tol_th: float = math.radians(10.0),
+) -> int:
     """First update index ``u`` such that every scored update in ``u .. u+hold-1`` is within tolerance.
 
     ``-1`` if none (the window must fit in the run).
@@ -215,8 +246,9 @@ def run_tracking(site: str, scans, ref, grid, seed: int, quiet: bool) -> dict:
     return out
 
 
-def run_global(site: str, scans, ref, grid, seed: int, starts: int, hold: int, max_updates: int,
-               n_max: int, quiet: bool) -> dict:
+def run_global(
+    site: str, scans, ref, grid, seed: int, starts: int, hold: int, max_updates: int, n_max: int, quiet: bool
+) -> dict:
     kld = KLDConfig(n_min=500, n_max=n_max, err=KLD_ERR, z=2.326)
     mcl = make_filter(grid, scans[0].max_range, kld=kld)
     rng0 = np.random.default_rng(seed)
@@ -231,13 +263,15 @@ def run_global(site: str, scans, ref, grid, seed: int, starts: int, hold: int, m
         for k in range(s, s + max_updates):
             st, est = mcl.step(st, scans[k], scans[k].laser_pose, rng)
             poses.append(est.pose)
-        pe, he = errors(np.array(poses), ref[s:s + max_updates])
+        pe, he = errors(np.array(poses), ref[s : s + max_updates])
         scored = (np.arange(s, s + max_updates) % 2) == 1
         u = converged_at(pe, he, scored, hold=hold)
         results.append({"start": int(s), "converged_update": u + 1 if u >= 0 else None})
         if not quiet:
-            print(f"  global {i + 1}/{starts}: start {s}, converged after {u + 1 if u >= 0 else '-'} updates",
-                  file=sys.stderr)
+            print(
+                f"  global {i + 1}/{starts}: start {s}, converged after {u + 1 if u >= 0 else '-'} updates",
+                file=sys.stderr,
+            )
     wall = time.perf_counter() - t0
     conv = [r["converged_update"] for r in results if r["converged_update"] is not None]
     out = {
@@ -261,8 +295,19 @@ def run_global(site: str, scans, ref, grid, seed: int, starts: int, hold: int, m
     return out
 
 
-def run_kidnap(site: str, scans, ref, grid, seed: int, starts: int, hold: int, warmup: int, window: int,
-               n_max: int, quiet: bool) -> dict:
+def run_kidnap(
+    site: str,
+    scans,
+    ref,
+    grid,
+    seed: int,
+    starts: int,
+    hold: int,
+    warmup: int,
+    window: int,
+    n_max: int,
+    quiet: bool,
+) -> dict:
     kld = KLDConfig(n_min=500, n_max=n_max, err=KLD_ERR, z=2.326)
     mcl = make_filter(grid, scans[0].max_range, kld=kld)
     rng0 = np.random.default_rng(seed)
@@ -274,7 +319,9 @@ def run_kidnap(site: str, scans, ref, grid, seed: int, starts: int, hold: int, w
         rng = np.random.default_rng([seed, i])
         s = int(rng0.integers(0, K - warmup))
         kid = s + warmup
-        far = np.flatnonzero((np.hypot(*(ref[:, :2] - ref[kid - 1, :2]).T) >= 10.0) & (np.arange(K) <= K - need))
+        far = np.flatnonzero(
+            (np.hypot(*(ref[:, :2] - ref[kid - 1, :2]).T) >= 10.0) & (np.arange(K) <= K - need)
+        )
         if far.size == 0:
             continue
         j = int(far[rng0.integers(0, far.size)])
@@ -287,16 +334,25 @@ def run_kidnap(site: str, scans, ref, grid, seed: int, starts: int, hold: int, w
         for m, k in enumerate(range(j, j + need)):
             st, est = mcl.step(st, scans[k], odo[m], rng)
             poses.append(est.pose)
-        pe, he = errors(np.array(poses), ref[j:j + need])
+        pe, he = errors(np.array(poses), ref[j : j + need])
         scored = (np.arange(j, j + need) % 2) == 1
         u = converged_at(pe, he, scored, hold=hold)
         rec = u >= 0 and u < window
-        results.append({"from": kid - 1, "to": j, "distance_m": float(np.hypot(*(ref[j, :2] - ref[kid - 1, :2]))),
-                        "recovered_update": u + 1 if u >= 0 else None, "recovered": bool(rec),
-                        "injected": int(st.n_injected - inj)})
+        results.append(
+            {
+                "from": kid - 1,
+                "to": j,
+                "distance_m": float(np.hypot(*(ref[j, :2] - ref[kid - 1, :2]))),
+                "recovered_update": u + 1 if u >= 0 else None,
+                "recovered": bool(rec),
+                "injected": int(st.n_injected - inj),
+            }
+        )
         if not quiet:
-            print(f"  kidnap {i + 1}/{starts}: {kid - 1} -> {j}, recovered after {u + 1 if u >= 0 else '-'}",
-                  file=sys.stderr)
+            print(
+                f"  kidnap {i + 1}/{starts}: {kid - 1} -> {j}, recovered after {u + 1 if u >= 0 else '-'}",
+                file=sys.stderr,
+            )
     wall = time.perf_counter() - t0
     ok = [r for r in results if r["recovered"]]
     rec_u = [r["recovered_update"] for r in ok]
@@ -320,7 +376,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--site", default="intel", help=f"one of {', '.join(SITES)} or 'all'")
     ap.add_argument("--experiment", default="tracking", choices=["tracking", "global", "kidnap"])
-    ap.add_argument("--starts", type=int, default=None, help="global: 100 starts, kidnap: 50 jumps (defaults)")
+    ap.add_argument(
+        "--starts", type=int, default=None, help="global: 100 starts, kidnap: 50 jumps (defaults)"
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--hold", type=int, default=10, help="updates an estimate must stay within tolerance")
     ap.add_argument("--max-updates", type=int, default=60, help="global: updates per start")
@@ -342,11 +400,32 @@ def main(argv=None) -> int:
         if args.experiment == "tracking":
             out = run_tracking(site, scans, ref, grid, args.seed, args.quiet)
         elif args.experiment == "global":
-            out = run_global(site, scans, ref, grid, args.seed, args.starts or 100, args.hold, args.max_updates,
-                             args.n_max, args.quiet)
+            out = run_global(
+                site,
+                scans,
+                ref,
+                grid,
+                args.seed,
+                args.starts or 100,
+                args.hold,
+                args.max_updates,
+                args.n_max,
+                args.quiet,
+            )
         else:
-            out = run_kidnap(site, scans, ref, grid, args.seed, args.starts or 50, args.hold, args.warmup,
-                             args.window, args.n_max, args.quiet)
+            out = run_kidnap(
+                site,
+                scans,
+                ref,
+                grid,
+                args.seed,
+                args.starts or 50,
+                args.hold,
+                args.warmup,
+                args.window,
+                args.n_max,
+                args.quiet,
+            )
         out["map"] = {"resolution": grid.resolution, "shape": list(grid.shape), "build_s": t_map}
         path = args.out / f"{site}-{args.experiment}.json"
         path.write_text(json.dumps(out, indent=2) + "\n")

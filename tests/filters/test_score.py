@@ -129,6 +129,8 @@ def test_recursive_mle_recovers_phi():
     )  # fmt: skip
     assert abs(res.theta[0] - mle) < 0.03
     assert res.path.shape == (2001, 1) and res.path[0, 0] == 0.4
+    np.testing.assert_allclose(res.theta_avg, res.path[1001:].mean(axis=0))
+    assert abs(res.theta_avg[0] - mle) < 0.05
     # plain gradient ascent gets there too, more slowly
     res_g = recursive_mle(
         true, [0.4], None, y[:1000], np.random.default_rng(3), N=100, step=PowerStep(0.1, 0.7, 10),

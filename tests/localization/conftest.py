@@ -42,8 +42,19 @@ def make_world() -> World:
 
 def make_path(step: float = 0.1) -> np.ndarray:
     """True poses ``(T, 3)`` along a polyline through the three rooms, heading along the path."""
-    wp = np.array([[1.0, 4.0], [2.0, 6.4], [5.0, 6.0], [7.0, 4.2], [7.2, 2.0], [9.5, 2.5], [10.8, 3.5],
-                   [11.2, 7.0], [9.2, 7.3]])
+    wp = np.array(
+        [
+            [1.0, 4.0],
+            [2.0, 6.4],
+            [5.0, 6.0],
+            [7.0, 4.2],
+            [7.2, 2.0],
+            [9.5, 2.5],
+            [10.8, 3.5],
+            [11.2, 7.0],
+            [9.2, 7.3],
+        ]
+    )
     pts = [wp[0]]
     for a, b in zip(wp[:-1], wp[1:], strict=True):
         n = max(1, int(math.ceil(np.hypot(*(b - a)) / step)))
@@ -67,8 +78,15 @@ class Scenario:
     lidar: Lidar
 
 
-def make_scenario(seed: int = 7, *, alpha=(0.01, 0.001, 0.01, 0.001), n_beams: int = 180,
-                  fov: float = 2 * math.pi, p_rand: float = 0.02, p_dropout: float = 0.02) -> Scenario:
+def make_scenario(
+    seed: int = 7,
+    *,
+    alpha=(0.01, 0.001, 0.01, 0.001),
+    n_beams: int = 180,
+    fov: float = 2 * math.pi,
+    p_rand: float = 0.02,
+    p_dropout: float = 0.02,
+) -> Scenario:
     rng = np.random.default_rng(seed)
     world = make_world()
     occ, origin = world.rasterize(RES)
@@ -76,12 +94,20 @@ def make_scenario(seed: int = 7, *, alpha=(0.01, 0.001, 0.01, 0.001), n_beams: i
     grid = OccupancyGrid.from_occupancy(occ, RES, origin, free=free)
     true = make_path()
     odom = sample_odometry(true, alpha, rng)
-    lidar = Lidar(world, n_beams=n_beams, fov=fov, max_range=10.0, sigma=0.02, p_rand=p_rand,
-                  p_dropout=p_dropout)
+    lidar = Lidar(
+        world, n_beams=n_beams, fov=fov, max_range=10.0, sigma=0.02, p_rand=p_rand, p_dropout=p_dropout
+    )
     R = lidar.scan_many(true, np.arange(len(true)) * 0.2, rng)
     scans = [
-        LaserScan(timestamp=0.2 * i, ranges=R[i].copy(), angles=lidar.angles, max_range=10.0,
-                  laser_pose=odom[i].copy(), odom_pose=odom[i].copy(), line=i + 1)
+        LaserScan(
+            timestamp=0.2 * i,
+            ranges=R[i].copy(),
+            angles=lidar.angles,
+            max_range=10.0,
+            laser_pose=odom[i].copy(),
+            odom_pose=odom[i].copy(),
+            line=i + 1,
+        )
         for i in range(len(true))
     ]
     return Scenario(world, grid, MapView.from_grid(grid), true, odom, scans, lidar)

@@ -7,13 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from pfslam.localization import MapView
-from pfslam.localization.kernels import (
-    beam_loglik_kernel,
-    field_loglik_kernel,
-    normalize_kernel,
-    raymarch_kernel,
-)
+from pfslam.localization.kernels import beam_loglik_kernel, field_loglik_kernel, normalize_kernel
 from pfslam.maps import OccupancyGrid, cast_rays
 from pfslam.models import BeamModel, LikelihoodFieldModel
 
@@ -30,31 +24,15 @@ def _free_poses(occ, res, origin, n, rng):
     iy, ix = np.nonzero(~occ)
     k = rng.integers(0, ix.size, n)
     u = rng.random((n, 2))
-    return np.c_[origin[0] + (ix[k] + u[:, 0]) * res, origin[1] + (iy[k] + u[:, 1]) * res,
-                 rng.uniform(-np.pi, np.pi, n)]
-
-
-@pytest.mark.parametrize("seed", [0, 1])
-def test_raymarch_equals_exact_cast(seed):
-    """Sphere-tracing + exact near-wall traversal gives the exact Amanatides-Woo range."""
-    res, origin = 0.05, np.array([-2.0, 1.0])
-    occ = _random_grid(seed)
-    v = MapView.from_arrays(occ, ~occ, res, origin)
-    rng = np.random.default_rng(seed + 10)
-    poses = _free_poses(occ, res, origin, 300, rng)
-    angles = np.linspace(-np.pi, np.pi, 37)
-    ours = np.empty((300, 37))
-    raymarch_kernel(poses, angles, v.dcell, res, origin[0], origin[1], 8.0, ours)
-    exact = cast_rays(occ, origin, res, poses, angles, 8.0)
-    err = np.abs(ours - exact)
-    assert np.median(err) < 1e-5
-    # the marcher steps 1e-6 cell past each boundary; rays through cell corners may differ by a cell
-    assert (err < 1e-4).mean() > 0.995
-    assert err.max() <= res * math.sqrt(2) + 1e-9
+    return np.c_[
+        origin[0] + (ix[k] + u[:, 0]) * res,
+        origin[1] + (iy[k] + u[:, 1]) * res,
+        rng.uniform(-np.pi, np.pi, n),
+    ]
 
 
 def test_field_kernel_matches_model_at_cell_centres():
-    """At cell centres the bilinear lookup is the table value: equal to LikelihoodFieldModel (nearest cell)."""
+    """At cell centres the bilinear lookup is the table value, i.e. LikelihoodFieldModel's nearest cell."""
     res, origin = 0.1, np.array([0.0, 0.0])
     occ = np.zeros((50, 60), dtype=bool)
     occ[30, 10:50] = True
@@ -72,8 +50,18 @@ def test_field_kernel_matches_model_at_cell_centres():
     ranges = np.array([0.3, 1.2, 0.7, 2.0])
     ref = model.log_likelihood(field, poses, ranges, angles)
     out = np.empty(50)
-    field_loglik_kernel(poses, np.zeros(3), ranges * np.cos(angles), ranges * np.sin(angles),
-                        field.log_p, res, 0.0, 0.0, field.floor, out)
+    field_loglik_kernel(
+        poses,
+        np.zeros(3),
+        ranges * np.cos(angles),
+        ranges * np.sin(angles),
+        field.log_p,
+        res,
+        0.0,
+        0.0,
+        field.floor,
+        out,
+    )
     np.testing.assert_allclose(out, ref, rtol=1e-5, atol=1e-4)
 
 
@@ -96,31 +84,39 @@ def test_field_kernel_bilinear_known_answer():
         expect.append(float(np.sum(0.3 * gx - 0.2 * gy)))
     np.testing.assert_allclose(out, expect, atol=1e-5)
     # an end point off the table gets the outside value
-    field_loglik_kernel(poses[:1], np.zeros(3), np.array([100.0]), np.array([0.0]), table, res, 0.0, 0.0, -99.0, out[:1])
+    field_loglik_kernel(
+        poses[:1], np.zeros(3), np.array([100.0]), np.array([0.0]), table, res, 0.0, 0.0, -99.0, out[:1]
+    )
     assert out[0] == -99.0
 
 
 def test_beam_kernel_matches_beam_model():
+    """The fused mixture density equals BeamModel's on the same expected ranges (cast exactly)."""
     res, origin = 0.05, np.array([-2.0, 1.0])
     occ = _random_grid(3)
     grid = OccupancyGrid.from_occupancy(occ, res, origin)
-    v = MapView.from_grid(grid)
-    model = BeamModel(z_hit=0.7, z_short=0.1, z_max=0.1, z_rand=0.1, sigma_hit=0.1, lambda_short=0.5,
-                      max_range=6.0)
+    model = BeamModel(
+        z_hit=0.7, z_short=0.1, z_max=0.1, z_rand=0.1, sigma_hit=0.1, lambda_short=0.5, max_range=6.0
+    )
     rng = np.random.default_rng(4)
     poses = _free_poses(occ, res, origin, 200, rng)
     angles = np.linspace(-1.5, 1.5, 25)
     z = rng.uniform(0.0, 7.0, 25)
     z[3] = 6.0  # a max-range reading
-    ref = model.log_likelihood_grid(grid, poses, z, angles)
+    z[4] = 0.0  # a reading at zero range
+    expected = cast_rays(occ, origin, res, poses, angles, 6.0)
+    expected[0, :5] = 0.0  # z* = 0: no short component
+    ref = model.log_likelihood(expected, z)
     out = np.empty(200)
+    pb = np.empty((200, 25))
     params = np.array([0.7, 0.1, 0.1, 0.1, 0.1, 0.5])
-    beam_loglik_kernel(poses, np.zeros(3), np.minimum(z, 6.0), angles, v.dcell, res, origin[0], origin[1], 6.0,
-                       params, True, out, np.empty((0, 0)))
-    close = np.abs(out - ref) < 1e-3
-    # rays through cell corners may be cast one cell differently; everything else agrees
-    assert close.mean() > 0.97
-    np.testing.assert_allclose(np.median(out - ref), 0.0, atol=1e-6)
+    beam_loglik_kernel(expected, np.minimum(z, 6.0), 6.0, params, True, out, pb)
+    np.testing.assert_allclose(out, ref, rtol=1e-9, atol=1e-8)
+    np.testing.assert_allclose(pb, model.log_densities(expected, z), rtol=1e-9, atol=1e-8)
+    # and through the grid: BeamModel.log_likelihood_grid casts the same rays
+    np.testing.assert_allclose(
+        out[1:], model.log_likelihood_grid(grid, poses, z, angles)[1:], rtol=1e-9, atol=1e-8
+    )
 
 
 def test_normalize_kernel():

@@ -26,7 +26,7 @@ def test_bound_hand_computed():
 
 
 def test_bound_is_fox_chi_square_quantile():
-    """Wilson-Hilferty against the exact chi-square quantile: within 0.6 % for k >= 3 and 0.1 % for k >= 30."""
+    """Wilson-Hilferty against the exact chi-square quantile: within 0.6 % (k >= 3), 0.1 % (k >= 30)."""
     k = np.arange(2, 2001)
     delta = 0.01
     z = float(-__import__("scipy").stats.norm.ppf(delta))  # z_{1-delta} = 2.3263
@@ -49,13 +49,15 @@ def test_bound_scaling():
 
 
 def test_occupied_bins_known_answer():
-    p = np.array([
-        [0.1, 0.1, 0.0],
-        [0.4, 0.2, 0.05],   # same 0.5 m x 10 deg bin as the first
-        [0.6, 0.1, 0.0],    # next bin in x
-        [0.1, 0.1, math.radians(15)],  # next bin in heading
-        [-0.1, 0.1, 0.0],   # negative x: bin -1
-    ])
+    p = np.array(
+        [
+            [0.1, 0.1, 0.0],
+            [0.4, 0.2, 0.05],  # same 0.5 m x 10 deg bin as the first
+            [0.6, 0.1, 0.0],  # next bin in x
+            [0.1, 0.1, math.radians(15)],  # next bin in heading
+            [-0.1, 0.1, 0.0],  # negative x: bin -1
+        ]
+    )
     assert occupied_bins(p, 0.5, math.radians(10)) == 4
     (keys,), k = dense_bin_keys(p, bin_xy=0.5, bin_theta=math.radians(10))
     assert k == 4 and keys[0] == keys[1] and len(set(keys.tolist())) == 4
@@ -68,8 +70,20 @@ def _draw(n_part, n_bins_used, n_min, n_max, err, z, seed):
     cum = np.cumsum(w)
     cum[-1] = 1.0
     choice = np.empty(n_max, dtype=np.int64)
-    m, k = kld_draw_kernel(cum, keys, np.zeros(1, dtype=np.int64), n_bins_used, rng.random(n_max), np.zeros(1), 0.0,
-                           n_min, n_max, err, z, choice)
+    m, k = kld_draw_kernel(
+        cum,
+        keys,
+        np.zeros(1, dtype=np.int64),
+        n_bins_used,
+        rng.random(n_max),
+        np.zeros(1),
+        0.0,
+        n_min,
+        n_max,
+        err,
+        z,
+        choice,
+    )
     return m, k, keys[choice[:m]]
 
 
@@ -107,17 +121,31 @@ def test_config_validation_and_parse():
 def test_particle_count_adapts(scenario):
     """More particles for a spread belief, fewer for a concentrated one (same filter, same scan)."""
     kld = KLDConfig(n_min=200, n_max=20000, err=0.05)
-    mcl = MCL(scenario.grid, OdometryMotionModel((0.01, 0.001, 0.01, 0.001)), FieldParams(sigma_hit=0.2),
-              kld=kld, update_min_d=0.0, update_min_a=0.0, resample_interval=1, alpha_fast=0.0,
-              max_beams=30, resampler="multinomial")
+    mcl = MCL(
+        scenario.grid,
+        OdometryMotionModel((0.01, 0.001, 0.01, 0.001)),
+        FieldParams(sigma_hit=0.2),
+        kld=kld,
+        update_min_d=0.0,
+        update_min_a=0.0,
+        resample_interval=1,
+        alpha_fast=0.0,
+        max_beams=30,
+        resampler="multinomial",
+    )
     rng = np.random.default_rng(3)
     spread = mcl.init_global(rng, n=20000)
     concentrated = mcl.init_pose(scenario.true[0], (1e-4, 1e-4, 1e-5), rng, n=20000)
     # a flat measurement (every beam max-range) leaves the weights as they are, so the resampled
     # count reflects only the spread of the belief
     flat = scenario.scans[0].__class__(
-        timestamp=0.0, ranges=np.full(scenario.scans[0].n_beams, 10.0), angles=scenario.scans[0].angles,
-        max_range=10.0, laser_pose=np.zeros(3), odom_pose=np.zeros(3))
+        timestamp=0.0,
+        ranges=np.full(scenario.scans[0].n_beams, 10.0),
+        angles=scenario.scans[0].angles,
+        max_range=10.0,
+        laser_pose=np.zeros(3),
+        odom_pose=np.zeros(3),
+    )
     s1, _ = mcl.step(spread, flat, np.zeros(3), rng)
     s2, _ = mcl.step(concentrated, flat, np.zeros(3), rng)
     assert s2.n == 200  # all particles in one or two bins: n_min

@@ -26,16 +26,30 @@ def lf(sigma=0.05):
 
 
 def make(scenario, **kw):
-    base = dict(n_particles=500, update_min_d=0.0, update_min_a=0.0, max_beams=60,
-                extra_noise=[(0.5, 0.02, 0.02)], alpha_fast=0.0)
+    base = dict(
+        n_particles=500,
+        update_min_d=0.0,
+        update_min_a=0.0,
+        max_beams=60,
+        extra_noise=[(0.5, 0.02, 0.02)],
+        alpha_fast=0.0,
+    )
     base.update(kw)
     sensor = base.pop("sensor", lf())
     return MCL(scenario.grid, OdometryMotionModel(ALPHA), sensor, **base)
 
 
 def make_global(scenario, **kw):
-    return make(scenario, coarse_sensor_model=lf(0.3), kld=KLDConfig(n_min=300, n_max=20000), min_ess=0.1,
-                alpha_fast=0.1, alpha_slow=0.001, inject_threshold=0.5, **kw)
+    return make(
+        scenario,
+        coarse_sensor_model=lf(0.3),
+        kld=KLDConfig(n_min=300, n_max=20000),
+        min_ess=0.1,
+        alpha_fast=0.1,
+        alpha_slow=0.001,
+        inject_threshold=0.5,
+        **kw,
+    )
 
 
 def pos_err(poses, true):
@@ -45,8 +59,12 @@ def pos_err(poses, true):
 def test_tracking_stays_on_the_true_path(scenario):
     """Start at the true pose: median error < 1 cm, max < 5 cm, heading within 1 deg (lidar sigma 2 cm)."""
     mcl = make(scenario)
-    res = mcl.run(scenario.scans, np.random.default_rng(0), initial_pose=scenario.true[0],
-                  initial_cov=(1e-4, 1e-4, 1e-4))
+    res = mcl.run(
+        scenario.scans,
+        np.random.default_rng(0),
+        initial_pose=scenario.true[0],
+        initial_cov=(1e-4, 1e-4, 1e-4),
+    )
     assert res.poses.shape == (len(scenario.scans), 3) and res.updated.all()
     e = pos_err(res.poses, scenario.true)
     dth = np.abs(between(scenario.true, res.poses)[:, 2])
@@ -60,11 +78,21 @@ def test_tracking_stays_on_the_true_path(scenario):
 
 
 def test_tracking_with_the_beam_model(scenario):
-    mcl = make(scenario, sensor=BeamModel(z_hit=0.8, z_short=0.05, z_max=0.05, z_rand=0.1, sigma_hit=0.05,
-                                          lambda_short=0.5, max_range=10.0), n_particles=300, max_beams=30)
+    mcl = make(
+        scenario,
+        sensor=BeamModel(
+            z_hit=0.8, z_short=0.05, z_max=0.05, z_rand=0.1, sigma_hit=0.05, lambda_short=0.5, max_range=10.0
+        ),
+        n_particles=300,
+        max_beams=30,
+    )
     assert mcl.backend.endswith("beam")
-    res = mcl.run(scenario.scans[:120], np.random.default_rng(1), initial_pose=scenario.true[0],
-                  initial_cov=(1e-4, 1e-4, 1e-4))
+    res = mcl.run(
+        scenario.scans[:120],
+        np.random.default_rng(1),
+        initial_pose=scenario.true[0],
+        initial_cov=(1e-4, 1e-4, 1e-4),
+    )
     e = pos_err(res.poses, scenario.true[:120])
     assert np.median(e) < 0.02 and e.max() < 0.08
 
@@ -81,8 +109,12 @@ def test_tracking_through_a_generic_sensor_model(scenario):
 
     mcl = make(scenario, sensor=Generic(), n_particles=200)
     assert mcl.backend.endswith("generic")
-    res = mcl.run(scenario.scans[:60], np.random.default_rng(2), initial_pose=scenario.true[0],
-                  initial_cov=(1e-4, 1e-4, 1e-4))
+    res = mcl.run(
+        scenario.scans[:60],
+        np.random.default_rng(2),
+        initial_pose=scenario.true[0],
+        initial_cov=(1e-4, 1e-4, 1e-4),
+    )
     assert pos_err(res.poses, scenario.true[:60]).max() < 0.06
 
 
@@ -115,7 +147,9 @@ def test_kidnapped_robot_recovers(scenario):
     anchor = scenario.odom[39]
     errs = []
     for k in range(j, j + 40):
-        st, est = mcl.step(st, scenario.scans[k], compose(anchor, between(scenario.odom[j], scenario.odom[k])), rng)
+        st, est = mcl.step(
+            st, scenario.scans[k], compose(anchor, between(scenario.odom[j], scenario.odom[k])), rng
+        )
         errs.append(np.hypot(*(est.pose[:2] - scenario.true[k, :2])))
     errs = np.array(errs)
     assert errs[0] > 3.0
@@ -133,7 +167,9 @@ def test_augmented_mcl_without_injection_stays_lost(scenario):
         st, _ = mcl.step(st, scenario.scans[k], scenario.odom[k], rng)
     j, anchor = 150, scenario.odom[39]
     for k in range(j, j + 30):
-        st, est = mcl.step(st, scenario.scans[k], compose(anchor, between(scenario.odom[j], scenario.odom[k])), rng)
+        st, est = mcl.step(
+            st, scenario.scans[k], compose(anchor, between(scenario.odom[j], scenario.odom[k])), rng
+        )
     assert st.n_injected == 0
     assert np.hypot(*(est.pose[:2] - scenario.true[j + 29, :2])) > 1.0
 
@@ -171,8 +207,14 @@ def test_update_thresholds_accumulate_odometry(scenario):
 
 
 def _scan(base: LaserScan, ranges) -> LaserScan:
-    return LaserScan(timestamp=base.timestamp, ranges=np.asarray(ranges, dtype=np.float64), angles=base.angles,
-                     max_range=base.max_range, laser_pose=base.laser_pose, odom_pose=base.odom_pose)
+    return LaserScan(
+        timestamp=base.timestamp,
+        ranges=np.asarray(ranges, dtype=np.float64),
+        angles=base.angles,
+        max_range=base.max_range,
+        laser_pose=base.laser_pose,
+        odom_pose=base.odom_pose,
+    )
 
 
 def test_nan_inf_negative_and_max_range_readings(scenario):
@@ -228,7 +270,9 @@ def test_odometry_jump_is_discarded(scenario):
     assert np.hypot(*(est.pose[:2] - scenario.true[1, :2])) < 0.1  # the scan keeps it in place
     # the next increments are measured from the jumped odometry: tracking continues
     for k in range(2, 20):
-        st, est = mcl.step(st, scenario.scans[k], compose(jumped, between(scenario.odom[1], scenario.odom[k])), rng)
+        st, est = mcl.step(
+            st, scenario.scans[k], compose(jumped, between(scenario.odom[1], scenario.odom[k])), rng
+        )
     assert st.n_odom_jumps == 1
     assert np.hypot(*(est.pose[:2] - scenario.true[19, :2])) < 0.1
 

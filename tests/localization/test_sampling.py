@@ -69,11 +69,11 @@ def test_mapview_from_grid_and_errors():
     occ[5, 3] = True
     g = OccupancyGrid.from_occupancy(occ, 0.05, (1.0, 1.0))
     v = MapView.from_grid(g)
-    assert v.occupied.sum() == 1 and v.dcell[5, 3] == 0.0
-    # distances in cells to the one obstacle, exactly
-    assert v.dcell[5, 7] == pytest.approx(4.0)
-    assert v.dcell[1, 0] == pytest.approx(5.0)  # (dy, dx) = (4, 3)
-    np.testing.assert_allclose(v.distance, v.dcell * 0.05, atol=1e-6)
+    assert v.occupied.sum() == 1 and v.distance[5, 3] == 0.0
+    # distances to the one obstacle, exactly
+    assert v.distance[5, 7] == pytest.approx(4 * 0.05)
+    assert v.distance[1, 0] == pytest.approx(5 * 0.05)  # (dy, dx) = (4, 3) cells
+    assert v.free.sum() == 10 * 12 - 1
     with pytest.raises(TypeError, match="no attribute"):
         MapView.from_grid(object())
     with pytest.raises(ValueError, match="resolution"):

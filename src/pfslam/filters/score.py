@@ -512,12 +512,16 @@ class EstimationResult:
         Online: ``log p_hat(y_t | y_{1:t-1})`` per step; batch: ``log p_hat(y_{1:T})`` per iteration.
     score : ndarray, shape (K, P)
         The score estimates used in each update.
+    theta_avg : ndarray, shape (P,)
+        Online: the Polyak-Ruppert average of the iterates from ``average_from`` on (variance
+        reduction for step sizes with ``kappa < 1``); batch: equal to ``theta``.
     """
 
     theta: Array
     path: Array
     log_likelihood: Array
     score: Array
+    theta_avg: Array | None = None
 
 
 def _direction(kind: str, g: Array, M: Array | None, ridge: float) -> Array:
@@ -555,6 +559,7 @@ def recursive_mle(
     burn_in: int = 0,
     ridge: float = 1e-2,
     max_step: float | None = None,
+    average_from: int | None = None,
     **filter_kw: Any,
 ) -> EstimationResult:
     """Online (recursive) maximum likelihood (Poyiadjis et al. 2011, sec. 5).
@@ -590,6 +595,8 @@ def recursive_mle(
     ridge : float
     max_step : float, optional
         Clip each component of ``gamma_t D_t s_t`` to ``[-max_step, max_step]``.
+    average_from : int, optional
+        First step of the Polyak-Ruppert average ``theta_avg`` (default: half the steps).
     **filter_kw
         Passed to the score filter (``auxiliary``, ``resampler``, ``method``, ``rtol``).
 
@@ -637,9 +644,13 @@ def recursive_mle(
         path.append(theta.copy())
         lls.append(st.log_likelihood - ll0)
         scores.append(g.copy())
+    arr = np.asarray(path)
+    k0 = (arr.shape[0] - 1) // 2 if average_from is None else int(average_from)
+    k0 = min(max(k0, 0), arr.shape[0] - 1)
     return EstimationResult(
-        theta=theta, path=np.asarray(path), log_likelihood=np.asarray(lls), score=np.asarray(scores)
-    )
+        theta=theta, path=arr, log_likelihood=np.asarray(lls), score=np.asarray(scores),
+        theta_avg=arr[k0 + 1 :].mean(axis=0) if k0 + 1 < arr.shape[0] else theta.copy(),
+    )  # fmt: skip
 
 
 def batch_estimate(
@@ -712,8 +723,9 @@ def batch_estimate(
         lls.append(st.log_likelihood)
         scores.append(g.copy())
     return EstimationResult(
-        theta=theta, path=np.asarray(path), log_likelihood=np.asarray(lls), score=np.asarray(scores)
-    )
+        theta=theta, path=np.asarray(path), log_likelihood=np.asarray(lls), score=np.asarray(scores),
+        theta_avg=theta.copy(),
+    )  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------------

@@ -8,12 +8,11 @@ they write into caller-provided output arrays where that saves an allocation.  T
 Implemented here:
 
 * :func:`field_loglik_kernel` — likelihood-field weighting (Thrun, Burgard & Fox, *Probabilistic
-  Robotics*, Table 6.3) against a precomputed per-cell
-  log-likelihood table, bilinearly interpolated at each beam end point.
-* :func:`raymarch_kernel` / :func:`beam_loglik_kernel` — beam model (Table 6.1) with expected ranges by
-  ray marching on the Euclidean distance field (safe sphere-tracing steps far from obstacles, exact
-  cell-by-cell traversal within two cells of one).
-* :func:`systematic_kernel` — low-variance resampling (Table 4.4).
+  Robotics*, Table 6.3) against a precomputed per-cell log-likelihood table, bilinearly
+  interpolated at each beam end point.
+* :func:`beam_loglik_kernel` — beam model (Table 6.1) from expected ranges (cast exactly by
+  :func:`pfslam.maps.cast_rays` with its free-square index).
+* :func:`normalize_kernel` — log-sum-exp normalization of log-weights.
 * :func:`kld_draw_kernel` — the sequential draw of KLD sampling (Fox 2003, Table 1; Thrun et al.
   Table 8.4): i.i.d. draws from the weights (or, with the augmented-MCL probability, from a pool of
   random poses), bins counted as they fill, stop at Fox's chi-square bound.
@@ -95,72 +94,11 @@ def field_loglik_kernel(particles, offset, ex, ey, table, res, ox, oy, outside, 
 # ------------------------------------------------------------------------------------ beam model
 
 
-@njit(cache=True, fastmath=True)
-def _march(dcell, gx, gy, c, s, tmax):
-    """Range [cells] along the ray from grid point ``(gx, gy)`` in direction ``(c, s)``.
-
-    ``dcell`` ``(H, W)`` float32 holds the distance in cells from each cell centre to the nearest
-    occupied cell centre (0 in occupied cells).  Far from obstacles (``d > 2``) the ray advances by
-    ``d - sqrt(2)``, which cannot skip an occupied cell (no point of one is nearer than that to any
-    point of the current cell); near obstacles it advances exactly to the next cell boundary.
-    Returns ``tmax`` when nothing is hit before ``tmax`` or the ray leaves the grid.
-    """
-    h, w = dcell.shape
-    t = 0.0
-    safe = 1.4142135623730951
-    while t < tmax:
-        px = gx + t * c
-        py = gy + t * s
-        if px < 0.0 or py < 0.0:
-            return tmax
-        ix = int(px)
-        iy = int(py)
-        if ix >= w or iy >= h:
-            return tmax
-        d = dcell[iy, ix]
-        if d == 0.0:
-            return t
-        if d > 2.0:
-            t += d - safe
-        else:
-            if c > 1e-12:
-                tx = (ix + 1 - px) / c
-            elif c < -1e-12:
-                tx = (ix - px) / c
-            else:
-                tx = 1e30
-            if s > 1e-12:
-                ty = (iy + 1 - py) / s
-            elif s < -1e-12:
-                ty = (iy - py) / s
-            else:
-                ty = 1e30
-            t += min(tx, ty) + 1e-6
-    return tmax
-
-
-@njit(cache=True)
-def raymarch_kernel(poses, angles, dcell, res, ox, oy, max_range, out):
-    """Expected ranges ``(N, B)`` [m] of beams at ``angles`` ``(B,)`` from laser ``poses`` ``(N, 3)``.
-
-    ``dcell`` as in :func:`_march` (see :func:`cell_distance`).  A ray that leaves the grid or hits
-    nothing within ``max_range`` returns ``max_range``.
-    """
-    inv = 1.0 / res
-    tmax = max_range * inv
-    for i in range(poses.shape[0]):
-        gx = (poses[i, 0] - ox) * inv
-        gy = (poses[i, 1] - oy) * inv
-        for b in range(angles.shape[0]):
-            a = poses[i, 2] + angles[b]
-            out[i, b] = min(_march(dcell, gx, gy, math.cos(a), math.sin(a), tmax) * res, max_range)
-
-
 @njit(cache=True, fastmath=True, inline="always")
-def _beam_logp(z, zs, max_range, c_hit, inv_s, p_rand, e_short, lam, normalize):
-    """Log density of reading ``z < max_range`` given the expected range ``zs`` (Table 6.1)."""
+def _beam_p(z, zs, max_range, c_hit, inv_s, p_rand, e_short, lam, normalize):
+    """Density of reading ``z < max_range`` given the expected range ``zs`` (Table 6.1); ``>= p_rand``."""
     e = (z - zs) * inv_s
-    ph = c_hit * math.exp(-0.5 * e * e)
+    ph = c_hit * math.exp(-0.5 * e * e) if abs(e) < 40.0 else 0.0
     if normalize:
         lo = zs * inv_s
         hi = (max_range - zs) * inv_s
@@ -178,27 +116,42 @@ def _beam_logp(z, zs, max_range, c_hit, inv_s, p_rand, e_short, lam, normalize):
             else:
                 ps = 0.0
         p += ps
-    return math.log(p)
+    return p
 
 
 @njit(cache=True, fastmath=True)
-def beam_loglik_kernel(particles, offset, ranges, angles, dcell, res, ox, oy, max_range, params, normalize,
-                       out, per_beam):
-    """Beam-model log-likelihoods ``(N,)`` of one scan for robot poses ``(N, 3)`` (Table 6.1).
+def beam_loglik_kernel(expected, ranges, max_range, params, normalize, out, per_beam):
+    """Beam-model log-likelihoods ``(N,)`` of one scan given the expected ranges (Table 6.1).
 
-    ``params = (z_hit, z_short, z_max, z_rand, sigma_hit, lambda_short)``.  Per beam, with ``z*`` the
-    ray-marched expected range::
+    Parameters
+    ----------
+    expected : (N, B) float64
+        Ray-cast ranges ``z*`` of every beam for every particle (clipped to ``[0, max_range]``).
+    ranges : (B,) float64
+        Measured ranges (``>= max_range``: a max-range reading).
+    max_range : float
+    params : (6,) float64
+        ``(z_hit, z_short, z_max, z_rand, sigma_hit, lambda_short)``.
+    normalize : bool
+        Renormalize the hit density on ``[0, max_range]`` and the short one on ``[0, z*]`` (eqs. 6.6,
+        6.9); else ``eta = 1`` (as ROS AMCL).
+    out : (N,) float64
+        Summed log densities.
+    per_beam : (N, B) or (0, 0) float64
+        Receives the per-beam log densities unless empty.
+
+    Notes
+    -----
+    Per beam::
 
         p = z_hit N(z; z*, sigma^2) eta_hit + z_short lambda e^(-lambda z) eta_short [z <= z*]
-            + z_max [z >= max_range] + z_rand / max_range [z < max_range]
+            + z_rand / max_range                                     for z < max_range
+        p = z_max                                                    for z >= max_range
 
-    With ``normalize`` the hit density is renormalized on ``[0, max_range]`` and the short one on
-    ``[0, z*]`` (eqs. 6.6 and 6.9); else ``eta = 1`` (as ROS AMCL).  Readings ``>= max_range`` take
-    only the ``z_max`` point mass (and ``z_rand`` is not added), as in :class:`pfslam.models.BeamModel`.
-    ``per_beam`` ``(N, B)`` (or ``(0, 0)`` to skip) receives the per-beam log densities.
+    as :class:`pfslam.models.BeamModel`.
     """
-    nb = ranges.shape[0]
-    keep = per_beam.shape[0] == particles.shape[0]
+    n, nb = expected.shape
+    keep = per_beam.shape[0] == n
     z_short = params[1]
     z_max = params[2]
     sigma = params[4]
@@ -206,34 +159,33 @@ def beam_loglik_kernel(particles, offset, ranges, angles, dcell, res, ox, oy, ma
     inv_s = 1.0 / sigma
     c_hit = params[0] * inv_s / math.sqrt(TWO_PI)
     p_rand = params[3] / max_range
-    inv = 1.0 / res
-    tmax = max_range * inv
     e_short = np.empty(nb)
     is_max = np.empty(nb, dtype=np.bool_)
     for b in range(nb):
         is_max[b] = ranges[b] >= max_range
         e_short[b] = z_short * lam * math.exp(-lam * ranges[b])
     log_pmax = math.log(z_max) if z_max > 0 else -690.0
-    for i in range(particles.shape[0]):
-        c = math.cos(particles[i, 2])
-        s = math.sin(particles[i, 2])
-        lx = particles[i, 0] + c * offset[0] - s * offset[1]
-        ly = particles[i, 1] + s * offset[0] + c * offset[1]
-        lt = particles[i, 2] + offset[2]
-        gx = (lx - ox) * inv
-        gy = (ly - oy) * inv
+    for i in range(n):
         acc = 0.0
+        prod = 1.0  # densities multiplied in groups, one log per group: each is in [p_rand, ~c_hit]
+        k = 0
         for b in range(nb):
             if is_max[b]:
-                v = log_pmax
-            else:
-                a = lt + angles[b]
-                zs = min(_march(dcell, gx, gy, math.cos(a), math.sin(a), tmax) * res, max_range)
-                v = _beam_logp(ranges[b], zs, max_range, c_hit, inv_s, p_rand, e_short[b], lam, normalize)
-            acc += v
+                acc += log_pmax
+                if keep:
+                    per_beam[i, b] = log_pmax
+                continue
+            zs = min(max(expected[i, b], 0.0), max_range)
+            p = _beam_p(ranges[b], zs, max_range, c_hit, inv_s, p_rand, e_short[b], lam, normalize)
             if keep:
-                per_beam[i, b] = v
-        out[i] = acc
+                per_beam[i, b] = math.log(p)
+            prod *= p
+            k += 1
+            if k == 8 or prod < 1e-250 or prod > 1e250:
+                acc += math.log(prod)
+                prod = 1.0
+                k = 0
+        out[i] = acc + math.log(prod)
 
 
 # ------------------------------------------------------------------------------------ resampling
@@ -258,24 +210,6 @@ def normalize_kernel(logw, out):
     for i in range(logw.shape[0]):
         out[i] /= tot
     return m + math.log(tot)
-
-
-@njit(cache=True)
-def systematic_kernel(w, m, u0, out):
-    """Low-variance (systematic) resampling: ``m`` indices into normalized weights ``w`` ``(N,)``.
-
-    ``u0`` is one uniform draw on ``[0, 1)``; sample ``j`` takes the particle whose cumulative-weight
-    interval holds ``(u0 + j) / m``.
-    """
-    n = w.shape[0]
-    c = w[0]
-    i = 0
-    for j in range(m):
-        u = (u0 + j) / m
-        while u > c and i < n - 1:
-            i += 1
-            c += w[i]
-        out[j] = i
 
 
 @njit(cache=True)

@@ -60,9 +60,13 @@ class KLDConfig:
 
     def __post_init__(self) -> None:
         if not (isinstance(self.n_min, int | np.integer) and isinstance(self.n_max, int | np.integer)):
-            raise ValueError(f"KLDConfig: n_min and n_max must be integers, got {self.n_min!r}, {self.n_max!r}")
+            raise ValueError(
+                f"KLDConfig: n_min and n_max must be integers, got {self.n_min!r}, {self.n_max!r}"
+            )
         if not 1 <= self.n_min <= self.n_max:
-            raise ValueError(f"KLDConfig: need 1 <= n_min <= n_max, got n_min={self.n_min}, n_max={self.n_max}")
+            raise ValueError(
+                f"KLDConfig: need 1 <= n_min <= n_max, got n_min={self.n_min}, n_max={self.n_max}"
+            )
         if not self.err > 0:
             raise ValueError(f"KLDConfig: err must be > 0, got {self.err}")
         if not self.bin_xy > 0 or not self.bin_theta > 0:
@@ -137,7 +141,9 @@ def _scalar_keys(b: NDArray[np.int64], nt: int) -> NDArray[np.int64]:
     return (bx * ny + by) * nt + b[:, 2]
 
 
-def dense_bin_keys(*pose_sets: ArrayLike, bin_xy: float, bin_theta: float) -> tuple[list[NDArray[np.int64]], int]:
+def dense_bin_keys(
+    *pose_sets: ArrayLike, bin_xy: float, bin_theta: float
+) -> tuple[list[NDArray[np.int64]], int]:
     """Bin every pose of several sets on one histogram.
 
     Returns dense bin ids ``0 .. K-1`` ``(N_s,)`` for each set and the number ``K`` of distinct bins.
@@ -151,7 +157,7 @@ def dense_bin_keys(*pose_sets: ArrayLike, bin_xy: float, bin_theta: float) -> tu
     out = []
     start = 0
     for b, _ in idx:
-        out.append(np.ascontiguousarray(inv[start:start + b.shape[0]]))
+        out.append(np.ascontiguousarray(inv[start : start + b.shape[0]]))
         start += b.shape[0]
     return out, int(uniq.shape[0])
 

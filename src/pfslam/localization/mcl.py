@@ -18,12 +18,31 @@ between updates), a subset of beams per scan, resampling on a low effective samp
 
 **Likelihood scale.**  A scan of ``B`` beams gives log-likelihoods that differ between particles by
 hundreds of nats; weights are kept as log-weights and normalized with log-sum-exp.  The averages of
-augmented MCL must not depend on ``B`` (nor under- or overflow), so they average the *per-beam
-geometric-mean likelihood* ``exp(l_i / B)`` of each particle ``i`` (``l_i`` its log-likelihood of the
-scan) under the predicted weights: ``w_avg = sum_i W_i exp(l_i / B)``.  That is the average likelihood
-of one beam, comparable between scans with different numbers of valid beams, and its ratio
-``w_fast / w_slow`` is what Table 8.3 needs.  Optionally (``likelihood_power < 1``) the scan
-likelihood is tempered, ``l_i -> beta l_i``, the usual remedy for beams that are not independent.
+augmented MCL must not depend on ``B`` (nor under- or overflow).  Table 8.3 averages the raw weights
+``p(z | x_i)`` of the predicted set; here the average is taken of the *mean per-beam likelihood of the
+most probable particle*, ``w_avg = (1/B) sum_b p(z_b | x*)`` (:meth:`MCL.fit`): bounded, comparable
+between scans with different numbers of valid beams, robust to a few outlier beams (an arithmetic, not
+a geometric mean: one beam on a passer-by costs a fraction 1/B, not a factor ``z_rand / z_max``), and
+independent of how many exploratory particles the set holds.  The last point matters: averaged over
+the predicted set, the random particles that augmented MCL injects lower the average, which raises the
+injection rate -- a feedback loop that throws a well-localized filter away.
+
+**Robustness.**  Besides Table 8.3 (``inject_threshold`` adds a dead band to ``1 - w_fast/w_slow``):
+
+* ``inject_confirm`` -- a freshly injected random particle may at most tie the best tracked particle
+  for one update, so a single scan that fits a random place better (people in front of the laser)
+  cannot wipe out the tracked cloud, while a kidnapping, whose evidence repeats, takes over one
+  update later;
+* ``coarse_sensor_model`` and ``min_ess`` -- while the belief is not converged (global localization,
+  recovery) a smoothed likelihood (a larger ``sigma_hit``) and tempering to a minimum effective sample
+  size keep a sparse particle set from collapsing onto the first well-aligned wrong pose (Pfaff,
+  Burgard & Fox 2006, adaptive likelihood models);
+* ``extra_noise`` -- a scale mixture added to the odometry model (heavier tails: slip, odometry
+  glitches);
+* ``odom_jump`` -- an odometry increment too long to be motion is discarded and replaced by diffusion.
+
+Optionally (``likelihood_power < 1``) the scan likelihood is tempered, ``l_i -> beta l_i``, the usual
+remedy for beams that are not independent.
 
 **State as data.**  :class:`MCLState` holds the particles, log-weights, averages and counters; the
 filter object only holds the map and the models; ``step`` returns a new state.  The same seed gives
@@ -86,8 +105,6 @@ class MCLState:
         Whether the last estimate was converged.
     p_inject : float
         Random-particle probability ``max(0, 1 - w_fast / w_slow)`` at the last update.
-    jump_pending : bool
-        An odometry jump was seen since the last update (the next update diffuses the particles).
     n_steps, n_updates, n_resamples, n_injected, n_odom_jumps, n_empty_scans, since_resample : int
         Counters: scans seen, filter updates, resamplings, random particles injected, odometry jumps
         discarded, updates with no usable beam, updates since the last resampling.
@@ -106,7 +123,6 @@ class MCLState:
     est_cov: Array = field(default_factory=lambda: np.eye(3))
     converged: bool = False
     p_inject: float = 0.0
-    jump_pending: bool = False
     n_steps: int = 0
     n_updates: int = 0
     n_resamples: int = 0
@@ -261,7 +277,8 @@ class MCL:
     inject_threshold : float
         Dead band ``tau`` in ``[0, 1)``: the injection probability is
         ``max(0, 1 - w_fast / ((1 - tau) w_slow))``, so nothing is injected until the short-term fit
-        falls below ``(1 - tau)`` times the long-term one (``tau = 0`` is Table 8.3).
+        falls below ``(1 - tau)`` times the long-term one (``tau = 0`` is Table 8.3; the default 0.5
+        keeps normal variations of the fit -- open space, clutter -- from triggering injections).
     inject_reset : bool
         After an injection reset ``w_fast = w_slow`` (no repeated bursts from one drop), as AMCL does.
     kidnap_prior : float or None
@@ -284,7 +301,7 @@ class MCL:
         0.3, 0.1)]``.
     odom_jump : float or None
         An odometry increment between two consecutive scans longer than this [m] is an odometry jump:
-        it is discarded and the next update diffuses the particles by ``jump_noise`` instead.
+        it is discarded, the filter updates at once and diffuses the particles by ``jump_noise``.
     jump_noise : (sigma_xy, sigma_theta)
         Diffusion after an odometry jump.
     cluster_xy, cluster_theta : float
@@ -310,13 +327,13 @@ class MCL:
         min_range: float = 0.0,
         range_limit: float | None = None,
         likelihood_power: float = 1.0,
-        min_ess: float = 0.0,
+        min_ess: float = 0.1,
         resampler="systematic",
         resample_ess: float = 0.5,
         resample_interval: int = 0,
         alpha_slow: float = 0.001,
         alpha_fast: float = 0.1,
-        inject_threshold: float = 0.0,
+        inject_threshold: float = 0.5,
         inject_reset: bool = False,
         kidnap_prior: float | None = None,
         inject_confirm: int = 1,
@@ -340,9 +357,13 @@ class MCL:
             raise TypeError(f"MCL: kld must be a KLDConfig or None, got {type(kld).__name__}")
         if not 0 < likelihood_power <= 1:
             raise ValueError(f"MCL: likelihood_power must be in (0, 1], got {likelihood_power}")
-        if not (0 <= alpha_slow <= 1 and 0 <= alpha_fast <= 1) or (alpha_fast > 0 and alpha_slow >= alpha_fast):
-            raise ValueError(f"MCL: need 0 <= alpha_slow < alpha_fast <= 1 (or alpha_fast = 0), "
-                             f"got {alpha_slow}, {alpha_fast}")
+        if not (0 <= alpha_slow <= 1 and 0 <= alpha_fast <= 1) or (
+            alpha_fast > 0 and alpha_slow >= alpha_fast
+        ):
+            raise ValueError(
+                f"MCL: need 0 <= alpha_slow < alpha_fast <= 1 (or alpha_fast = 0), "
+                f"got {alpha_slow}, {alpha_fast}"
+            )
         if update_min_d < 0 or update_min_a < 0:
             raise ValueError("MCL: update_min_d and update_min_a must be >= 0")
         if max_beams is not None and max_beams < 1:
@@ -356,7 +377,9 @@ class MCL:
             try:
                 f, sxy, sth = (float(v) for v in c)
             except (TypeError, ValueError):
-                raise ValueError(f"MCL: extra_noise entries must be (fraction, sigma_xy, sigma_theta), got {c!r}") from None
+                raise ValueError(
+                    f"MCL: extra_noise entries must be (fraction, sigma_xy, sigma_theta), got {c!r}"
+                ) from None
             if not (0 <= f <= 1 and sxy >= 0 and sth >= 0):
                 raise ValueError(f"MCL: extra_noise entries need fraction in [0, 1], sigmas >= 0, got {c!r}")
             comps.append((f, sxy, sth))
@@ -379,7 +402,9 @@ class MCL:
         if not 0 <= min_ess < 1:
             raise ValueError(f"MCL: min_ess must be in [0, 1), got {min_ess}")
         self.min_ess = float(min_ess)
-        self.resampler_name = resampler if isinstance(resampler, str) else getattr(resampler, "__name__", "custom")
+        self.resampler_name = (
+            resampler if isinstance(resampler, str) else getattr(resampler, "__name__", "custom")
+        )
         self.resampler = get_resampler(resampler)
         self.resample_ess = float(resample_ess)
         self.resample_interval = int(resample_interval)
@@ -397,15 +422,19 @@ class MCL:
         self.inject_confirm = int(inject_confirm)
         self.inject_region = inject_region
         self._inject_cells = (
-            self.view.free_cells if inject_region is None
+            self.view.free_cells
+            if inject_region is None
             else np.flatnonzero(_region(self.view, inject_region).reshape(-1))
         )
         self.extra_noise = tuple(comps)
         self.odom_jump = odom_jump
         self.jump_noise = (float(jump_noise[0]), float(jump_noise[1]))
         self.cluster_kw = dict(
-            bin_xy=float(cluster_xy), bin_theta=float(cluster_theta), converged_weight=float(converged_weight),
-            converged_xy=float(converged_xy), converged_theta=float(converged_theta),
+            bin_xy=float(cluster_xy),
+            bin_theta=float(cluster_theta),
+            converged_weight=float(converged_weight),
+            converged_xy=float(converged_xy),
+            converged_theta=float(converged_theta),
         )
         # back ends
         if not hasattr(motion_model, "sample"):
@@ -416,8 +445,10 @@ class MCL:
         if coarse_sensor_model is not None:
             self.coarse_weigher = self._make_weigher(grid, coarse_sensor_model)
             if self.coarse_weigher.kind != self.weigher.kind:
-                raise ValueError(f"MCL: coarse_sensor_model must be of the same kind as the sensor model "
-                                 f"({self.weigher.kind}), got {self.coarse_weigher.kind}")
+                raise ValueError(
+                    f"MCL: coarse_sensor_model must be of the same kind as the sensor model "
+                    f"({self.weigher.kind}), got {self.coarse_weigher.kind}"
+                )
 
     # ------------------------------------------------------------------------------- helpers
 
@@ -454,7 +485,9 @@ class MCL:
         a = np.asarray(scan.angles, dtype=np.float64)
         zmax = float(scan.max_range)
         if not zmax > 0 or not math.isfinite(zmax):
-            raise ValueError(f"scan at line {scan.line}: max_range must be a positive number, got {scan.max_range!r}")
+            raise ValueError(
+                f"scan at line {scan.line}: max_range must be a positive number, got {scan.max_range!r}"
+            )
         b = r.shape[0]
         if self.beam_step is not None:
             idx = np.arange(0, b, self.beam_step)
@@ -519,10 +552,16 @@ class MCL:
         if n < 1:
             raise ValueError(f"init_global: n must be >= 1, got {n}")
         p = uniform_free_poses(self.view, n, rng, region=region)
-        return MCLState(particles=p, logw=np.full(n, -math.log(n)), est_pose=p[0].copy(),
-                        est_cov=np.diag([1e6, 1e6, math.pi ** 2 / 3]))
+        return MCLState(
+            particles=p,
+            logw=np.full(n, -math.log(n)),
+            est_pose=p[0].copy(),
+            est_cov=np.diag([1e6, 1e6, math.pi**2 / 3]),
+        )
 
-    def init_pose(self, pose: ArrayLike, cov: ArrayLike, rng: np.random.Generator, *, n: int | None = None) -> MCLState:
+    def init_pose(
+        self, pose: ArrayLike, cov: ArrayLike, rng: np.random.Generator, *, n: int | None = None
+    ) -> MCLState:
         """Gaussian belief ``N(pose, cov)`` (position tracking).  ``cov`` is ``(3, 3)`` or its diagonal."""
         mu = self._pose3(pose, "init_pose: pose")
         n = int(n if n is not None else (self.kld.n_max if self.kld is not None else self.n_particles))
@@ -532,10 +571,13 @@ class MCL:
         c = np.asarray(cov, dtype=np.float64)
         c = np.diag(c) if c.shape == (3,) else c.copy()
         kw = self.cluster_kw
-        compact = (math.sqrt(max(float(np.linalg.eigvalsh(c[:2, :2]).max()), 0.0)) <= kw["converged_xy"]
-                   and math.sqrt(max(float(c[2, 2]), 0.0)) <= kw["converged_theta"])
-        return MCLState(particles=p, logw=np.full(n, -math.log(n)), est_pose=mu.copy(), est_cov=c,
-                        converged=bool(compact))
+        compact = (
+            math.sqrt(max(float(np.linalg.eigvalsh(c[:2, :2]).max()), 0.0)) <= kw["converged_xy"]
+            and math.sqrt(max(float(c[2, 2]), 0.0)) <= kw["converged_theta"]
+        )
+        return MCLState(
+            particles=p, logw=np.full(n, -math.log(n)), est_pose=mu.copy(), est_cov=c, converged=bool(compact)
+        )
 
     # ----------------------------------------------------------------------------------- filter
 
@@ -544,8 +586,13 @@ class MCL:
         est, _ = dominant_cluster(state.particles, state.logw, **self.cluster_kw)
         return est
 
-    def step(self, state: MCLState, scan: LaserScan, odom_pose: ArrayLike | None = None,
-             rng: np.random.Generator | None = None) -> tuple[MCLState, PoseEstimate]:
+    def step(
+        self,
+        state: MCLState,
+        scan: LaserScan,
+        odom_pose: ArrayLike | None = None,
+        rng: np.random.Generator | None = None,
+    ) -> tuple[MCLState, PoseEstimate]:
         """One MCL step for one scan.
 
         Parameters
@@ -570,7 +617,7 @@ class MCL:
             raise TypeError(f"step: scan must be a pfslam.types.LaserScan, got {type(scan).__name__}")
         odom = self._pose3(scan.odom_pose if odom_pose is None else odom_pose, "step: odom_pose")
         t0 = time.perf_counter()
-        jump = state.jump_pending
+        jump = False
         n_jumps = state.n_odom_jumps
         if state.last_odom is None:
             inc = np.zeros(3)
@@ -586,8 +633,15 @@ class MCL:
         if not (first or moved or jump):
             pose = compose(state.est_pose, accum)
             new = replace(state, last_odom=odom, accum=accum, n_steps=state.n_steps + 1)
-            return new, PoseEstimate(pose=pose, cov=state.est_cov.copy(), weight=1.0, converged=state.converged,
-                                     updated=False, n_particles=state.n, extra={})
+            return new, PoseEstimate(
+                pose=pose,
+                cov=state.est_cov.copy(),
+                weight=1.0,
+                converged=state.converged,
+                updated=False,
+                n_particles=state.n,
+                extra={},
+            )
         timings = {}
         # ---- motion
         particles = np.ascontiguousarray(state.particles)
@@ -657,8 +711,9 @@ class MCL:
         if do_resample:
             particles, injected, parent = self._resample(particles, w, p_inject, rng)
             if age is not None or injected.any():
-                age = np.where(injected, 0, (np.full(state.n, 1 << 40, dtype=np.int64) if age is None else age)[
-                    np.where(injected, 0, parent)])
+                # ages follow the lineage; injected poses start at 0; "never injected" is a large age
+                parent_age = np.full(state.n, _MATURE, dtype=np.int64) if age is None else age
+                age = np.where(injected, 0, parent_age[np.where(injected, 0, parent)])
             n_new_inj = int(injected.sum())
             logw = np.zeros(particles.shape[0])
             if n_new_inj and self.kidnap_prior is not None:
@@ -687,7 +742,6 @@ class MCL:
             est_cov=est.cov,
             converged=est.converged,
             p_inject=p_inject,
-            jump_pending=False,
             n_steps=state.n_steps + 1,
             n_updates=state.n_updates + 1,
             n_resamples=n_res,
@@ -697,9 +751,19 @@ class MCL:
             since_resample=since,
             age=age,
         )
-        est = replace(est, updated=True, n_particles=state.n,
-                      extra={"timings": timings, "ess": ess, "beams": nb, "p_inject": p_inject,
-                             "resampled": bool(do_resample), "coarse": coarse})
+        est = replace(
+            est,
+            updated=True,
+            n_particles=state.n,
+            extra={
+                "timings": timings,
+                "ess": ess,
+                "beams": nb,
+                "p_inject": p_inject,
+                "resampled": bool(do_resample),
+                "coarse": coarse,
+            },
+        )
         return new, est
 
     def fit(self, pose: ArrayLike, scan: LaserScan, *, beams=None) -> float:
@@ -715,8 +779,9 @@ class MCL:
         lp = self.weigher.per_beam(self._pose3(pose, "fit: pose"), self._offset(scan), r, a, zmax)
         return float(np.mean(np.exp(np.minimum(lp, 700.0))))
 
-    def _resample(self, particles: Array, w: Array, p_inject: float,
-                  rng: np.random.Generator) -> tuple[Array, NDArray[np.bool_]]:
+    def _resample(
+        self, particles: Array, w: Array, p_inject: float, rng: np.random.Generator
+    ) -> tuple[Array, NDArray[np.bool_]]:
         """Resample (KLD or fixed count), replacing draws by random poses with probability ``p_inject``.
 
         Returns the new particles ``(M, 3)``, which of them are random poses ``(M,)`` and the index
@@ -731,7 +796,7 @@ class MCL:
             if n_inj == 0:
                 return np.ascontiguousarray(particles[idx]), mask, idx
             rand = uniform_free_poses(view, n_inj, rng, cells=self._inject_cells)
-            mask[n - n_inj:] = True
+            mask[n - n_inj :] = True
             parent = np.concatenate([idx, np.zeros(n_inj, dtype=np.int64)])
             return np.ascontiguousarray(np.concatenate([particles[idx], rand])), mask, parent
         k = self.kld
@@ -752,8 +817,20 @@ class MCL:
         cum = np.cumsum(w)
         cum[-1] = 1.0
         choice = np.empty(n_max, dtype=np.int64)
-        m, _ = kld_draw_kernel(cum, pkeys, rkeys, nk, u_pick, u_inj, float(p_inject), int(k.n_min), n_max,
-                               float(k.err), float(k.z), choice)
+        m, _ = kld_draw_kernel(
+            cum,
+            pkeys,
+            rkeys,
+            nk,
+            u_pick,
+            u_inj,
+            float(p_inject),
+            int(k.n_min),
+            n_max,
+            float(k.err),
+            float(k.z),
+            choice,
+        )
         choice = choice[:m]
         inj = choice < 0
         n_inj = int(inj.sum())
@@ -767,10 +844,13 @@ class MCL:
         mask = np.zeros(m, dtype=bool)
         if n_inj == 0:
             return np.ascontiguousarray(particles[idx]), mask, idx
-        mask[m - n_inj:] = True
+        mask[m - n_inj :] = True
         parent = np.concatenate([idx, np.zeros(n_inj, dtype=np.int64)])
-        return (np.ascontiguousarray(np.concatenate([particles[idx], pool[pool_pos[-choice[inj] - 1]]])), mask,
-                parent)
+        return (
+            np.ascontiguousarray(np.concatenate([particles[idx], pool[pool_pos[-choice[inj] - 1]]])),
+            mask,
+            parent,
+        )
 
     # ------------------------------------------------------------------------------------- run
 
@@ -813,7 +893,11 @@ class MCL:
         if odom not in ("odom", "laser"):
             raise ValueError(f"run: odom must be 'odom' or 'laser', got {odom!r}")
         if state is None:
-            state = self.init_global(rng) if initial_pose is None else self.init_pose(initial_pose, initial_cov, rng)
+            state = (
+                self.init_global(rng)
+                if initial_pose is None
+                else self.init_pose(initial_pose, initial_cov, rng)
+            )
         ts, poses, covs, conv, upd, npart, wdom, pinj, lines = ([] for _ in range(9))
         timings = {"motion": 0.0, "weighting": 0.0, "estimate": 0.0, "resampling": 0.0, "total": 0.0}
         interrupted = False
@@ -859,6 +943,10 @@ class MCL:
         )
 
 
+#: Age of particles whose lineage was never injected.
+_MATURE = 1 << 40
+
+
 def _ess_of(logw: Array) -> float:
     m = float(logw.max())
     if not math.isfinite(m):
@@ -868,7 +956,10 @@ def _ess_of(logw: Array) -> float:
 
 
 def _temper(logw: Array, ll: Array, target: float, iters: int = 30) -> float:
-    """Largest ``beta`` in ``(0, 1]`` with ``ESS(logw + beta ll) >= target`` (bisection; ESS falls with beta)."""
+    """Largest ``beta`` in ``(0, 1]`` with ``ESS(logw + beta ll) >= target``.
+
+    Bisection: the ESS decreases as ``beta`` grows.
+    """
     ok = np.isfinite(ll) & np.isfinite(logw)
     if ok.sum() < 2:
         return 1.0

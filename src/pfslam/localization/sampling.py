@@ -44,9 +44,6 @@ class MapView:
         has no obstacle at all).
     free_cells : ndarray of int64, shape (F,)
         Flat indices ``iy * W + ix`` of the free cells.
-    dcell : ndarray of float32, shape (H, W)
-        Euclidean distance in cells from each cell centre to the nearest occupied cell centre, exactly
-        0 in occupied cells (computed here from ``occupied``; the ray-marching kernels rely on it).
     """
 
     resolution: float
@@ -55,14 +52,15 @@ class MapView:
     free: NDArray[np.bool_]
     distance: NDArray[np.float32]
     free_cells: NDArray[np.int64]
-    dcell: NDArray[np.float32]
 
     @property
     def shape(self) -> tuple[int, int]:
         return self.occupied.shape  # type: ignore[return-value]
 
     @classmethod
-    def from_grid(cls, grid, *, occupied_thresh: float | None = None, free_thresh: float | None = None) -> MapView:
+    def from_grid(
+        cls, grid, *, occupied_thresh: float | None = None, free_thresh: float | None = None
+    ) -> MapView:
         """Build the view of a :class:`pfslam.maps.OccupancyGrid` (or any object with ``resolution``,
         ``origin``, ``occupied_mask()``, ``free_mask()`` and optionally ``distance_field()``).
 
@@ -77,7 +75,9 @@ class MapView:
         occ = np.ascontiguousarray(np.asarray(grid.occupied_mask(**okw), dtype=bool))
         free = np.ascontiguousarray(np.asarray(grid.free_mask(**fkw), dtype=bool))
         if occ.ndim != 2 or free.shape != occ.shape:
-            raise ValueError(f"MapView.from_grid: masks must be (H, W) of one shape, got {occ.shape}, {free.shape}")
+            raise ValueError(
+                f"MapView.from_grid: masks must be (H, W) of one shape, got {occ.shape}, {free.shape}"
+            )
         dist = None
         if hasattr(grid, "distance_field"):
             dist = np.asarray(grid.distance_field(**okw), dtype=np.float32)
@@ -107,7 +107,6 @@ class MapView:
         dist = np.ascontiguousarray(np.asarray(distance, dtype=np.float32))
         if dist.shape != occ.shape:
             raise ValueError(f"MapView: distance field {dist.shape} does not match the masks {occ.shape}")
-        own = distance_field(occ, 1.0)
         return cls(
             resolution=float(resolution),
             origin=org.copy(),
@@ -115,7 +114,6 @@ class MapView:
             free=fr,
             distance=dist,
             free_cells=np.flatnonzero(fr.reshape(-1)).astype(np.int64),
-            dcell=np.ascontiguousarray(np.where(occ, np.float32(0), own).astype(np.float32)),
         )
 
     def cells_of(self, xy: ArrayLike) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_]]:
@@ -169,8 +167,9 @@ def _region_mask(view: MapView, region) -> NDArray[np.bool_]:
     return view.free & box
 
 
-def uniform_free_poses(view: MapView, n: int, rng: np.random.Generator, *, region=None,
-                       cells: NDArray[np.int64] | None = None) -> Array:
+def uniform_free_poses(
+    view: MapView, n: int, rng: np.random.Generator, *, region=None, cells: NDArray[np.int64] | None = None
+) -> Array:
     """``n`` poses ``(n, 3)`` uniform over free space (a uniform cell, a uniform point in it, a uniform
     heading in ``[-pi, pi)``).
 
@@ -195,7 +194,9 @@ def uniform_free_poses(view: MapView, n: int, rng: np.random.Generator, *, regio
     if cells is None:
         cells = view.free_cells if region is None else np.flatnonzero(_region_mask(view, region).reshape(-1))
     if cells.shape[0] == 0:
-        raise ValueError("uniform_free_poses: the map has no free cell" + (" in the region" if region is not None else ""))
+        raise ValueError(
+            "uniform_free_poses: the map has no free cell" + (" in the region" if region is not None else "")
+        )
     w = view.shape[1]
     pick = cells[rng.integers(0, cells.shape[0], size=n)]
     off = rng.random((n, 2))

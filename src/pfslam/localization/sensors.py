@@ -9,8 +9,8 @@ compute the same quantities without Python overhead:
   ``log(z_hit N(d; 0, sigma_hit^2) + z_rand / z_max)`` with ``d`` the distance from the end point to
   the nearest obstacle; tabulated per cell once per map and read with bilinear interpolation;
   max-range readings are skipped (as in Table 6.3); end points off the map get ``log(z_rand/z_max)``.
-* beam model (sec. 6.3, Table 6.1): mixture of hit, short, max and random components with the expected
-  range found by ray marching on the distance field.
+* beam model (sec. 6.3, Table 6.1): mixture of hit, short, max and random components; the expected
+  ranges come from the exact ray casting of :func:`pfslam.maps.cast_rays`.
 
 The parameters of the fused path are read from the model objects of :mod:`pfslam.models` (their
 attribute names are listed in :func:`field_params_of` / :func:`beam_params_of`); :class:`FieldParams`
@@ -62,7 +62,9 @@ class FieldParams:
         if not self.sigma_hit > 0:
             raise ValueError(f"FieldParams: sigma_hit must be > 0, got {self.sigma_hit}")
         if self.z_hit < 0 or self.z_rand < 0 or self.z_hit + self.z_rand <= 0:
-            raise ValueError(f"FieldParams: z_hit, z_rand must be >= 0 and not both 0, got {self.z_hit}, {self.z_rand}")
+            raise ValueError(
+                f"FieldParams: z_hit, z_rand must be >= 0 and not both 0, got {self.z_hit}, {self.z_rand}"
+            )
         if self.z_rand == 0:
             raise ValueError("FieldParams: z_rand must be > 0 (else one outlier beam zeroes a particle)")
 
@@ -90,7 +92,9 @@ class BeamParams:
             raise ValueError("BeamParams: z_rand must be > 0")
 
     def as_array(self) -> Array:
-        return np.array([self.z_hit, self.z_short, self.z_max, self.z_rand, self.sigma_hit, self.lambda_short])
+        return np.array(
+            [self.z_hit, self.z_short, self.z_max, self.z_rand, self.sigma_hit, self.lambda_short]
+        )
 
 
 def _first_attr(obj, names, default=None):
@@ -146,8 +150,11 @@ def beam_params_of(model) -> BeamParams | None:
         if v is None:
             return None
         vals[n] = float(v)
-    return BeamParams(**vals, normalize=bool(_first_attr(model, ("normalize",), True)),
-                      max_range=_first_attr(model, ("max_range",)))
+    return BeamParams(
+        **vals,
+        normalize=bool(_first_attr(model, ("normalize",), True)),
+        max_range=_first_attr(model, ("max_range",)),
+    )
 
 
 # ------------------------------------------------------------------------------------- weighers
@@ -182,7 +189,9 @@ class FieldWeigher:
         keep = ranges < min(zmax, max_range)
         return ranges[keep], angles[keep]
 
-    def loglik(self, particles: Array, offset: Array, ranges: Array, angles: Array, max_range: float) -> Array:
+    def loglik(
+        self, particles: Array, offset: Array, ranges: Array, angles: Array, max_range: float
+    ) -> Array:
         tab, outside = self.table(max_range)
         zmax = float(self.params.max_range or max_range)
         hit = ranges < min(zmax, max_range)
@@ -191,14 +200,15 @@ class FieldWeigher:
         ey = np.ascontiguousarray(ranges[hit] * np.sin(angles[hit]))
         out = np.empty(particles.shape[0])
         v = self.view
-        field_loglik_kernel(particles, offset, ex, ey, tab, v.resolution, float(v.origin[0]), float(v.origin[1]),
-                            outside, out)
+        field_loglik_kernel(
+            particles, offset, ex, ey, tab, v.resolution, float(v.origin[0]), float(v.origin[1]), outside, out
+        )
         if n_max:
             out += n_max * outside
         return out
 
     def per_beam(self, pose: Array, offset: Array, ranges: Array, angles: Array, max_range: float) -> Array:
-        """Per-beam log-likelihoods ``(B,)`` for one robot pose ``(3,)`` (same interpolation as the kernel)."""
+        """Per-beam log-likelihoods ``(B,)`` for one robot pose ``(3,)``, interpolated as in the kernel."""
         tab, outside = self.table(max_range)
         zmax = float(self.params.max_range or max_range)
         lp = compose(np.asarray(pose, dtype=np.float64), offset)
@@ -220,38 +230,49 @@ class FieldWeigher:
 
 
 class BeamWeigher:
-    """Fused beam-model weighting (ray marching on the distance field of a :class:`MapView`)."""
+    """Beam-model weighting: exact ray casting (:func:`pfslam.maps.cast_rays`, free-square index built
+    once per map) and a fused numba kernel for the mixture density."""
 
     kind = "beam"
 
     def __init__(self, view: MapView, params: BeamParams) -> None:
+        from pfslam.maps import free_square_index
+
         self.view = view
         self.params = params
         self._p = params.as_array()
+        self._index = free_square_index(view.occupied)
 
     def beams(self, ranges: Array, angles: Array, max_range: float) -> tuple[Array, Array]:
         zmax = float(self.params.max_range or max_range)
         return np.minimum(ranges, zmax), angles
 
-    def loglik(self, particles: Array, offset: Array, ranges: Array, angles: Array, max_range: float) -> Array:
-        zmax = float(self.params.max_range or max_range)
+    def expected(self, particles: Array, offset: Array, angles: Array, max_range: float) -> Array:
+        """Expected ranges ``(N, B)`` of the beams from the laser poses ``particles ⊕ offset``."""
+        from pfslam.maps import cast_rays
+
         v = self.view
+        laser = compose(particles, offset)
+        return cast_rays(v.occupied, v.origin, v.resolution, laser, angles, max_range, index=self._index)
+
+    def _run(self, particles, offset, ranges, angles, max_range, per_beam):
+        zmax = float(self.params.max_range or max_range)
+        exp = self.expected(particles, offset, np.ascontiguousarray(angles), zmax)
         out = np.empty(particles.shape[0])
-        beam_loglik_kernel(particles, offset, np.ascontiguousarray(ranges), np.ascontiguousarray(angles),
-                           v.dcell, v.resolution, float(v.origin[0]), float(v.origin[1]), zmax,
-                           self._p, bool(self.params.normalize), out, np.empty((0, 0)))
+        beam_loglik_kernel(
+            exp, np.ascontiguousarray(ranges), zmax, self._p, bool(self.params.normalize), out, per_beam
+        )
         return out
+
+    def loglik(
+        self, particles: Array, offset: Array, ranges: Array, angles: Array, max_range: float
+    ) -> Array:
+        return self._run(particles, offset, ranges, angles, max_range, np.empty((0, 0)))
 
     def per_beam(self, pose: Array, offset: Array, ranges: Array, angles: Array, max_range: float) -> Array:
         """Per-beam log densities ``(B,)`` for one robot pose ``(3,)``."""
-        zmax = float(self.params.max_range or max_range)
-        v = self.view
-        out = np.empty(1)
         pb = np.empty((1, ranges.shape[0]))
-        beam_loglik_kernel(np.ascontiguousarray(pose, dtype=np.float64).reshape(1, 3), offset,
-                           np.ascontiguousarray(ranges), np.ascontiguousarray(angles), v.dcell, v.resolution,
-                           float(v.origin[0]), float(v.origin[1]), zmax, self._p, bool(self.params.normalize), out,
-                           pb)
+        self._run(np.asarray(pose, dtype=np.float64).reshape(1, 3), offset, ranges, angles, max_range, pb)
         return pb[0]
 
 
@@ -267,16 +288,23 @@ class GenericWeigher:
     def __init__(self, grid, model) -> None:
         fn = getattr(model, "log_likelihood_grid", None) or getattr(model, "log_likelihood", None)
         if fn is None:
-            raise TypeError(f"sensor model {type(model).__name__} has no log_likelihood(grid, poses, z, angles)")
+            raise TypeError(
+                f"sensor model {type(model).__name__} has no log_likelihood(grid, poses, z, angles)"
+            )
         self._fn = fn
-        self.grid = model.precompute(grid) if hasattr(model, "precompute") and not hasattr(
-            model, "log_likelihood_grid") else grid
+        self.grid = (
+            model.precompute(grid)
+            if hasattr(model, "precompute") and not hasattr(model, "log_likelihood_grid")
+            else grid
+        )
         self.model = model
 
     def beams(self, ranges: Array, angles: Array, max_range: float) -> tuple[Array, Array]:
         return ranges, angles
 
-    def loglik(self, particles: Array, offset: Array, ranges: Array, angles: Array, max_range: float) -> Array:
+    def loglik(
+        self, particles: Array, offset: Array, ranges: Array, angles: Array, max_range: float
+    ) -> Array:
         laser = compose(particles, offset)
         ll = np.asarray(self._fn(self.grid, laser, ranges, angles), dtype=np.float64)
         if ll.shape != (particles.shape[0],):
@@ -286,5 +314,9 @@ class GenericWeigher:
     def per_beam(self, pose: Array, offset: Array, ranges: Array, angles: Array, max_range: float) -> Array:
         """Per-beam log-likelihoods ``(B,)`` for one robot pose (one model call per beam)."""
         p = np.asarray(pose, dtype=np.float64).reshape(1, 3)
-        return np.array([self.loglik(p, offset, ranges[b:b + 1], angles[b:b + 1], max_range)[0]
-                         for b in range(ranges.shape[0])])
+        return np.array(
+            [
+                self.loglik(p, offset, ranges[b : b + 1], angles[b : b + 1], max_range)[0]
+                for b in range(ranges.shape[0])
+            ]
+        )

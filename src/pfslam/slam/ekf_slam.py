@@ -260,26 +260,29 @@ class StepInfo:
 
 @njit(cache=True)
 def _joseph_update(x, P, n, idx, H, nu, Rm):  # pragma: no cover - compiled
-    """In-place joint EKF update of the live block ``[:n, :n]`` (see the module docstring)."""
+    """In-place joint EKF update of the live block ``[:n, :n]`` (see the module docstring).
+
+    ``P' = P - K A^T - A K^T + M M^T`` with ``A = P H^T``, ``K = A S^-1`` and ``M = K L``
+    (``S = L L^T``, so ``M M^T = K S K^T``): every entry is computed by the same expression as its
+    mirror image, so ``P'`` is exactly symmetric, in one row-major pass.
+    """
     t = idx.shape[0]
     q = H.shape[0]
-    PT = np.empty((n, t))
-    for i in range(n):
-        for c in range(t):
-            PT[i, c] = P[i, idx[c]]
-    A = np.zeros((n, q))
-    for i in range(n):
+    # A^T = H P[idx, :]  (rows of the symmetric P are contiguous)
+    At = np.zeros((q, n))
+    for c in range(t):
+        row = idx[c]
         for a in range(q):
-            acc = 0.0
-            for c in range(t):
-                acc += PT[i, c] * H[a, c]
-            A[i, a] = acc
+            h = H[a, c]
+            if h != 0.0:
+                for j in range(n):
+                    At[a, j] += h * P[row, j]
     S = np.empty((q, q))
     for a in range(q):
         for b in range(q):
             acc = 0.0
             for c in range(t):
-                acc += H[a, c] * A[idx[c], b]
+                acc += H[a, c] * At[b, idx[c]]
             S[a, b] = acc
     for a in range(q):
         for b in range(a + 1, q):
@@ -287,34 +290,73 @@ def _joseph_update(x, P, n, idx, H, nu, Rm):  # pragma: no cover - compiled
             S[a, b] = m
             S[b, a] = m
     S += Rm
-    Kt = np.linalg.solve(S, np.ascontiguousarray(A.T))  # (q, n)
-    y = np.linalg.solve(S, nu)
+    Lc = _cholesky(S)
+    Kt = At.copy()  # (q, n) = S^-1 A^T
+    _chol_solve(Lc, Kt)
+    y = nu.copy().reshape(q, 1)
+    _chol_solve(Lc, y)
     nis = 0.0
     for a in range(q):
-        nis += nu[a] * y[a]
-    # D = K S - A, so that P' = P + K D^T - A K^T  (Joseph form expanded)
-    D = np.zeros((n, q))
-    for i in range(n):
-        for a in range(q):
-            acc = -A[i, a]
-            for b in range(q):
-                acc += Kt[b, i] * S[b, a]
-            D[i, a] = acc
+        nis += nu[a] * y[a, 0]
+    Mt = np.zeros((q, n))  # M^T = L^T K^T
+    for a in range(q):
+        for b in range(a, q):
+            lba = Lc[b, a]
+            for j in range(n):
+                Mt[a, j] += lba * Kt[b, j]
     for i in range(n):
         acc = 0.0
         for a in range(q):
             acc += Kt[a, i] * nu[a]
         x[i] += acc
     for i in range(n):
-        for j in range(i, n):
-            acc = P[i, j]
-            for a in range(q):
-                acc += Kt[a, i] * D[j, a] - A[i, a] * Kt[a, j]
-            P[i, j] = acc
-    for i in range(1, n):
-        for j in range(i):
-            P[i, j] = P[j, i]
+        row = P[i]
+        for a in range(q):
+            ka = Kt[a, i]
+            aa = At[a, i]
+            ma = Mt[a, i]
+            ra = At[a]
+            rk = Kt[a]
+            rm = Mt[a]
+            for j in range(n):
+                row[j] = row[j] + ((-(ka * ra[j]) - aa * rk[j]) + ma * rm[j])
     return nis
+
+
+@njit(cache=True)
+def _cholesky(S):  # pragma: no cover - compiled
+    """Lower Cholesky factor of a small SPD matrix (no LAPACK: no thread start-up per call)."""
+    q = S.shape[0]
+    L = np.zeros((q, q))
+    for i in range(q):
+        for j in range(i + 1):
+            acc = S[i, j]
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            if i == j:
+                if acc <= 0.0:
+                    acc = 1e-300
+                L[i, i] = np.sqrt(acc)
+            else:
+                L[i, j] = acc / L[j, j]
+    return L
+
+
+@njit(cache=True)
+def _chol_solve(L, B):  # pragma: no cover - compiled
+    """Overwrite ``B (q, m)`` with ``(L L^T)^-1 B``."""
+    q, m = B.shape
+    for c in range(m):
+        for i in range(q):
+            acc = B[i, c]
+            for k in range(i):
+                acc -= L[i, k] * B[k, c]
+            B[i, c] = acc / L[i, i]
+        for i in range(q - 1, -1, -1):
+            acc = B[i, c]
+            for k in range(i + 1, q):
+                acc -= L[k, i] * B[k, c]
+            B[i, c] = acc / L[i, i]
 
 
 class EKFSLAM:
@@ -336,6 +378,10 @@ class EKFSLAM:
         base = config if config is not None else EKFSLAMConfig()
         self.config = EKFSLAMConfig(**{**asdict(base), **overrides})
         self._geom = RangeBearingModel(1.0, 1.0)  # geometry only; noise comes with each observation
+        c = self.config
+        self._gate = chi2_gate(c.gate, 2)
+        self._new_gate = chi2_gate(c.new_landmark, 2)
+        self._outlier_gate = chi2_gate(c.outlier, 2) if c.outlier is not None else np.inf
 
     # -- building blocks -------------------------------------------------------------------------
 
@@ -512,7 +558,7 @@ class EKFSLAM:
                 ok = np.ones(have.size, dtype=bool)
                 if cfg.outlier is not None:
                     nu, S, d2, _, _ = self._individual(state, slots[have], zz[have], RR[have])
-                    ok = d2[np.arange(have.size), np.arange(have.size)] < chi2_gate(cfg.outlier, 2)
+                    ok = d2[np.arange(have.size), np.arange(have.size)] < self._outlier_gate
                 pairs = [(int(i), int(slots[i])) for i, g in zip(have, ok) if g]
             for i in np.flatnonzero((slots < 0) & (ii >= 0)):
                 if int(ii[i]) not in seen_new and zz[i, 0] > cfg.min_new_range:
@@ -523,7 +569,7 @@ class EKFSLAM:
             if L > 0:
                 slots_all = np.arange(L, dtype=np.int64)
                 nu, S, d2, logdet, (Hr, Hm) = self._individual(state, slots_all, zz, RR)
-                gated = d2 < chi2_gate(cfg.gate, 2)
+                gated = d2 < self._gate
                 if cfg.association == "jcbb":
                     cand = np.flatnonzero(gated.any(axis=0))
                     a = np.full(k, -1, dtype=np.int64)
@@ -550,7 +596,7 @@ class EKFSLAM:
                     cost[~gated] = np.inf
                     a = nearest_neighbor(cost)
                 pairs = [(int(i), int(a[i])) for i in range(k) if a[i] >= 0]
-                fresh = (a < 0) & (d2.min(axis=1) > chi2_gate(cfg.new_landmark, 2))
+                fresh = (a < 0) & (d2.min(axis=1) > self._new_gate)
             else:
                 fresh = np.ones(k, dtype=bool)
             for i in np.flatnonzero(fresh):
@@ -563,12 +609,11 @@ class EKFSLAM:
             assoc[i] = state.ids[j]
             state.seen[j] += 1
             observed.append(j)
+        pruned = self._prune(state, observed, max_range, fov)  # before the new ones (counter 1)
         for i, label in to_add:
-            slot = self.add_landmark(state, zz[i], RR[i], label)
+            self.add_landmark(state, zz[i], RR[i], label)
             assoc[i] = label
             new[i] = True
-            observed.append(slot)
-        pruned = self._prune(state, observed, max_range, fov)
         return StepInfo(assoc, new, nis, 2 * len(pairs), pruned)
 
     def _prune(self, state: EKFSLAMState, observed: list[int], max_range: float, fov: float) -> int:
@@ -627,6 +672,8 @@ class EKFSLAM:
         Returns
         -------
         LandmarkSLAMResult
+            On ``KeyboardInterrupt`` after the first step, the result of the steps done
+            (``stats["interrupted"]``).
         """
         t0 = time.perf_counter()
         S = log.n_steps
@@ -638,23 +685,34 @@ class EKFSLAM:
         dof = np.zeros(S, dtype=np.int64)
         n_new = 0
         n_pruned = 0
-        for s in range(S):
-            if s > 0:
-                self.predict(state, log.motion[s], log.motion_cov[s])
-            z, R, ids = log.observations(s)
-            info = self.update(state, z, R, ids, max_range=log.max_range, fov=log.fov)
-            a = int(log.obs_offsets[s])
-            assoc[a : a + z.shape[0]] = info.associations
-            nis[s] = info.nis
-            dof[s] = info.dof
-            n_new += int(info.new.sum())
-            n_pruned += info.pruned
-            poses[s] = state.mean[:3]
-            covs[s] = state.cov[:3, :3]
-            if callback is not None:
-                callback(s, state, info)
-            if progress is not None:
-                progress.update(1)
+        interrupted = False
+        s = 0
+        try:
+            for s in range(S):
+                if s > 0:
+                    self.predict(state, log.motion[s], log.motion_cov[s])
+                z, R, ids = log.observations(s)
+                info = self.update(state, z, R, ids, max_range=log.max_range, fov=log.fov)
+                a = int(log.obs_offsets[s])
+                assoc[a : a + z.shape[0]] = info.associations
+                nis[s] = info.nis
+                dof[s] = info.dof
+                n_new += int(info.new.sum())
+                n_pruned += info.pruned
+                poses[s] = state.mean[:3]
+                covs[s] = state.cov[:3, :3]
+                if callback is not None:
+                    callback(s, state, info)
+                if progress is not None:
+                    progress.update(1)
+        except KeyboardInterrupt:  # keep what was done (docs/design.md, section CLI)
+            if s == 0:
+                raise
+            interrupted = True
+            log = log.slice_steps(s)
+            S = s
+            poses, covs, nis, dof = poses[:S], covs[:S], nis[:S], dof[:S]
+            assoc = assoc[: log.n_observations]
         elapsed = time.perf_counter() - t0
         L = state.n_landmarks
         return LandmarkSLAMResult(
@@ -683,5 +741,6 @@ class EKFSLAM:
                 "discarded": int(np.sum(assoc < 0)),
                 "nis": nis,
                 "nis_dof": dof,
+                "interrupted": interrupted,
             },
         )

@@ -818,6 +818,8 @@ class FastSLAM:
         base = config if config is not None else FastSLAMConfig()
         self.config = FastSLAMConfig(**{**asdict(base), **overrides})
         self._resample = get_resampler(self.config.resampler)
+        self._d2_new = chi2_gate(self.config.new_landmark, 2)
+        self._d2_gate = chi2_gate(self.config.gate, 2)
 
     def initial_state(self, pose: ArrayLike = (0.0, 0.0, 0.0), *, capacity: int = 64) -> FastSLAMState:
         """``N`` particles at ``pose (3,)`` with empty maps."""
@@ -912,7 +914,7 @@ class FastSLAM:
                         slots[q] = -1
                     seen.add(int(slots[q]))
         # new-landmark / clutter density: a match at the chi-square quantile with S = R
-        d2_new = chi2_gate(cfg.new_landmark, 2)
+        d2_new = self._d2_new
         det = RR[:, 0, 0] * RR[:, 1, 1] - RR[:, 0, 1] * RR[:, 1, 0]
         logp0 = -0.5 * d2_new - 0.5 * np.log(np.maximum(det, 1e-300)) - _LOG_2PI
         Lq = _chol3(Q)
@@ -944,7 +946,7 @@ class FastSLAM:
             slots,
             bool(cfg.unknown_association),
             bool(cfg.robust),
-            chi2_gate(cfg.gate, 2),
+            self._d2_gate,
             bool(cfg.pruning),
             float(max_range),
             0.5 * float(fov),
@@ -1003,27 +1005,40 @@ class FastSLAM:
         fcov = np.empty((S, 3, 3))
         ess = np.empty(S)
         res = np.zeros(S, dtype=bool)
+        lw_last = state.logw.copy()
         assoc_hist: list[IntArray] = []
         zero = np.zeros(3)
         zero_cov = np.zeros((3, 3))
-        for s in range(S):
-            z, R, ids = log.observations(s)
-            mot = log.motion[s] if s > 0 else zero
-            mcov = log.motion_cov[s] if s > 0 else zero_cov
-            _, info = self.step(state, mot, mcov, z, R, ids, gen, max_range=log.max_range, fov=log.fov)
-            # weighted estimate before resampling = after (resampling keeps the distribution)
-            W = state.weights
-            fmean[s], fcov[s] = _weighted_pose(state.poses, W)
-            hist[s] = state.poses
-            anc[s] = info.ancestors
-            ess[s] = info.ess
-            res[s] = info.resampled
-            assoc_hist.append(info.associations)
-            if callback is not None:
-                callback(s, state, info)
-            if progress is not None:
-                progress.update(1)
-        best = int(np.argmax(state.logw))
+        interrupted = False
+        s = 0
+        try:
+            for s in range(S):
+                z, R, ids = log.observations(s)
+                mot = log.motion[s] if s > 0 else zero
+                mcov = log.motion_cov[s] if s > 0 else zero_cov
+                _, info = self.step(state, mot, mcov, z, R, ids, gen, max_range=log.max_range, fov=log.fov)
+                # weighted estimate before resampling = after (resampling keeps the distribution)
+                W = state.weights
+                fmean[s], fcov[s] = _weighted_pose(state.poses, W)
+                hist[s] = state.poses
+                anc[s] = info.ancestors
+                ess[s] = info.ess
+                res[s] = info.resampled
+                assoc_hist.append(info.associations)
+                lw_last = state.logw.copy()
+                if callback is not None:
+                    callback(s, state, info)
+                if progress is not None:
+                    progress.update(1)
+        except KeyboardInterrupt:  # keep what was done (docs/design.md, section CLI)
+            if s == 0:
+                raise
+            interrupted = True
+            log = log.slice_steps(s)
+            S = s
+            hist, anc, fmean, fcov, ess, res = hist[:S], anc[:S], fmean[:S], fcov[:S], ess[:S], res[:S]
+            assoc_hist = assoc_hist[:S]
+        best = int(np.argmax(lw_last))
         path = np.empty((S, 3))
         lineage = np.empty(S, dtype=np.int64)
         b = best
@@ -1072,6 +1087,7 @@ class FastSLAM:
                 "discarded": int(np.sum(assoc < 0)),
                 "pool_blocks": int(state.pool.capacity),
                 "pool_blocks_used": int(np.count_nonzero(state.pool.refcount)),
+                "interrupted": interrupted,
             },
         )
 

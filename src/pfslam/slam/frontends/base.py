@@ -19,8 +19,8 @@ every odometry time (``docs/design.md``, section Files): the pose at odometry ti
 
 Motion noise of velocity-driven robots (:func:`log_from_velocities`) is a random walk in the
 increment: over a sub-interval of duration ``dt`` in which the robot moves ``d`` metres and turns
-``a`` radians, the increment has (robot-frame) variances ``k_f d + q_x dt`` along, ``k_l d + q_y dt``
-across and ``k_r a + k_rd d + q_t dt`` in heading (:class:`MotionNoise`); the variances of
+``a`` radians, the increment has variances ``k_f d + q_x dt`` along its chord, ``k_l d + q_y dt``
+across it and ``k_r a + k_rd d + q_t dt`` in heading (:class:`MotionNoise`); the variances of
 consecutive sub-intervals are added through the Jacobians of the composition ``a ⊕ b`` (Lu & Milios
 1997; Smith, Self & Cheeseman 1990), so the covariance of an increment does not depend on how finely
 the odometry was sampled.
@@ -350,20 +350,31 @@ def _integrate_kernel(bp, ctrl, is_step, odom_of_bp, noise, motion, motion_cov, 
             q2 = noise[2] * abs(a) + noise[3] * d + noise[6] * dt
             c = np.cos(rt)
             sn = np.sin(rt)
-            # Ja = [[1,0,j02],[0,1,j12],[0,0,1]], Jb = rot(rt) (+1 on heading)
+            # Ja = [[1,0,j02],[0,1,j12],[0,0,1]] (heading error swings the increment)
             j02 = -sn * ix - c * iy
             j12 = c * ix - sn * iy
+            # the sub-interval's noise is along and across its chord, at heading rt + a / 2
+            cm = np.cos(rt + half)
+            sm = np.sin(rt + half)
             c00 = C[0, 0] + 2 * j02 * C[0, 2] + j02 * j02 * C[2, 2]
             c01 = C[0, 1] + j02 * C[1, 2] + j12 * C[0, 2] + j02 * j12 * C[2, 2]
             c11 = C[1, 1] + 2 * j12 * C[1, 2] + j12 * j12 * C[2, 2]
             c02 = C[0, 2] + j02 * C[2, 2]
             c12 = C[1, 2] + j12 * C[2, 2]
             c22 = C[2, 2]
-            # + Jb diag(q0, q1, q2) Jb^T
-            c00 += c * c * q0 + sn * sn * q1
-            c01 += c * sn * (q0 - q1)
-            c11 += sn * sn * q0 + c * c * q1
+            # + rot(rt + a/2) diag(q0, q1) rot^T on (x, y), q2 on the heading
+            c00 += cm * cm * q0 + sm * sm * q1
+            c01 += cm * sm * (q0 - q1)
+            c11 += sm * sm * q0 + cm * cm * q1
             c22 += q2
+            # heading noise building up along the sub-interval swings its own chord: lateral
+            # variance q2 chord^2 / 3, covariance with the heading q2 chord / 2 (integrated random walk)
+            lev = q2 * chord * chord / 3.0
+            c00 += lev * sm * sm
+            c01 -= lev * sm * cm
+            c11 += lev * cm * cm
+            c02 -= 0.5 * q2 * chord * sm
+            c12 += 0.5 * q2 * chord * cm
             C[0, 0] = c00
             C[0, 1] = c01
             C[1, 0] = c01

@@ -26,7 +26,9 @@ any particle, with all its resampling history, is read back at the end.
 Motion model: GMapping's (``MotionModel::drawFromMotion``): for an odometry increment
 ``(dx, dy, dth)`` in the frame of the previous pose the noise standard deviations are
 ``srr |dx| + str |dth| + 0.3 srr |dy|``, ``srr |dy| + str |dth| + 0.3 srr |dx|`` and
-``stt |dth| + srt sqrt(dx^2 + dy^2)``, independent, in the frame of the prediction.
+``stt |dth| + srt sqrt(dx^2 + dy^2)``, independent.  GMapping draws this noise at every scan; here
+the variances of the increments from scan to scan are summed up to the update (the same distribution
+to first order) and the prior of the update is a Gaussian with them in the frame of the prediction.
 
 Determinism: the normal deviates of the proposal and the uniforms of resampling come from the ``rng``
 passed to :meth:`GridSLAM.step` / :meth:`GridSLAM.run`; the same seed gives the same run bit for bit.
@@ -131,6 +133,10 @@ class GridSLAMParams:
         A cell is occupied when ``hits >= occ_thresh * visits`` (0.25).
     proposal : {"improved", "odometry"}
         Proposal distribution.
+    proposal_rule : {"cubature", "hermite"}
+        Where the improved proposal evaluates its target around the match: the 6 nodes of the cubature
+        rule or the 27 of the Gauss-Hermite rule, placed by the Laplace approximation (see
+        :func:`.scanmatch.proposal_gaussian`).
     resampler : str
         Name of a resampler of :mod:`pfslam.filters.resampling` ("systematic").
     best : {"weight", "cumulative"}
@@ -170,6 +176,7 @@ class GridSLAMParams:
     outlier: float = 0.05
     occ_thresh: float = 0.25
     proposal: str = "improved"
+    proposal_rule: str = "cubature"
     resampler: str = "systematic"
     best: str = "cumulative"
     refine_between: bool = False
@@ -218,6 +225,10 @@ class GridSLAMParams:
             raise ValueError(f"GridSLAMParams.occ_thresh: expected (0, 1], got {self.occ_thresh!r}")
         if self.proposal not in ("improved", "odometry"):
             raise ValueError(f"GridSLAMParams.proposal: expected 'improved' or 'odometry', got {self.proposal!r}")
+        if self.proposal_rule not in ("cubature", "hermite"):
+            raise ValueError(
+                f"GridSLAMParams.proposal_rule: expected 'cubature' or 'hermite', got {self.proposal_rule!r}"
+            )
         if self.best not in ("weight", "cumulative"):
             raise ValueError(f"GridSLAMParams.best: expected 'weight' or 'cumulative', got {self.best!r}")
         get_resampler(self.resampler)
@@ -390,7 +401,7 @@ class GridSLAM:
         self._poses = np.zeros((self.n, 3))
         self._logw = np.full(self.n, -math.log(self.n))
         self._cum = np.zeros(self.n)
-        self._gh_u, self._gh_logw = hermite_nodes(3)
+        self._gh_u, self._gh_logw = hermite_nodes(p.proposal_rule)
         self._sigmas = p.sigma * 2.0 ** np.arange(p.levels - 1, -1, -1, dtype=np.float64)
         self._resample = get_resampler(p.resampler)
         self._ell_t, self._w_t = beam_tables(p.outlier)
@@ -411,6 +422,7 @@ class GridSLAM:
         self._t_update = -math.inf
         self._lin = 0.0
         self._ang = 0.0
+        self._var = np.zeros(3)
         self._ess: list[float] = []
         self._resampled: list[bool] = []
         self._failed = 0
@@ -514,6 +526,7 @@ class GridSLAM:
         d = between(self._odom_last, odom)
         self._lin += math.hypot(d[0], d[1])
         self._ang += abs(d[2])
+        self._var += motion_std(d, p.srr, p.srt, p.str, p.stt) ** 2
         self._odom_last = odom
         due = self._lin >= p.linearUpdate or self._ang >= p.angularUpdate
         if p.temporalUpdate >= 0 and scan.timestamp - self._t_update > p.temporalUpdate:
@@ -539,7 +552,7 @@ class GridSLAM:
         prep = prepare_scan(scan, p)
         delta = between(self._odom_update, odom)
         pred = np.ascontiguousarray(compose(self._poses, delta))
-        std = motion_std(delta, p.srr, p.srt, p.str, p.stt)
+        std = np.sqrt(self._var)
         z = rng.standard_normal((self.n, 3))
         new = np.empty((self.n, 3))
         inc = np.empty(self.n)
@@ -582,6 +595,7 @@ class GridSLAM:
         self._t_update = scan.timestamp
         self._lin = 0.0
         self._ang = 0.0
+        self._var = np.zeros(3)
         self._commit_scan(scan, odom, True, None)
         self.timings["resampling"] += time.perf_counter() - t3
 

@@ -51,6 +51,8 @@ from .tiles import MEAN, MEAN_SCALE, NEAR, NEAR_NONE_PACKED, TileMaps, _lookup, 
 
 Array = NDArray[np.float64]
 
+INV_MEAN_SCALE = 1.0 / MEAN_SCALE
+
 __all__ = [
     "gaussian_from_samples",
     "hermite_nodes",
@@ -98,7 +100,7 @@ def scan_normals(points: ArrayLike, *, window: int = 2, max_gap: float = 0.3, ma
     return _normals_kernel(np.ascontiguousarray(pts), int(window), float(max_gap), float(max_ratio))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _normals_kernel(pts, window, max_gap, max_ratio):  # pragma: no cover - compiled
     M = pts.shape[0]
     out = np.zeros((M, 2))
@@ -178,7 +180,7 @@ def beam_tables(outlier: float) -> tuple[Array, Array]:
     return ell, np.exp(a1 - ell)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _beam(q, ell_t, w_t, log_a):  # pragma: no cover - compiled
     """``(ell(q), w(q))`` by linear interpolation in the tables."""
     if q >= Q_MAX:
@@ -189,7 +191,7 @@ def _beam(q, ell_t, w_t, log_a):  # pragma: no cover - compiled
     return ell_t[i] + f * (ell_t[i + 1] - ell_t[i]), w_t[i] + f * (w_t[i + 1] - w_t[i])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _corr(wx, wy, table, p, tx0, ty0, bits, inv_res, res, cells):  # pragma: no cover - compiled
     """Mean hit point ``(mx, my)`` of the occupied cell nearest to the world point ``(wx, wy)``
     (from the ``near`` field); ``found`` False when there is none within the radius."""
@@ -213,7 +215,7 @@ def _corr(wx, wy, table, p, tx0, ty0, bits, inv_res, res, cells):  # pragma: no 
     return True, (cx + 0.5 + mx / MEAN_SCALE) * res, (cy + 0.5 + my / MEAN_SCALE) * res
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _eval(x, y, th, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, inv2s2, ell_t, w_t, log_a,
           want, H, g, corr):  # pragma: no cover - compiled
     """Log-likelihood ``sum_b ell_b`` of robot pose ``(x, y, th)``; with ``want`` also the Gauss-Newton
@@ -224,6 +226,7 @@ def _eval(x, y, th, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, inv
     Returns ``(loglik, inliers)`` (inliers: beams with responsibility > 0.5)."""
     c = math.cos(th)
     s = math.sin(th)
+    msk = (1 << bits) - 1
     ll = 0.0
     n_in = 0
     M = pts.shape[0]
@@ -240,7 +243,28 @@ def _eval(x, y, th, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, inv
         wx = x + c * prx - s * pry
         wy = y + s * prx + c * pry
         if read_map:
-            found, mx, my = _corr(wx, wy, table, p, tx0, ty0, bits, inv_res, res, cells)
+            # the correspondence, inline (see _corr): near field at the end point's cell, then the
+            # mean hit point of the cell it points at
+            found = False
+            mx = 0.0
+            my = 0.0
+            ix = int(math.floor(wx * inv_res))
+            iy = int(math.floor(wy * inv_res))
+            ty = (iy >> bits) - ty0
+            tx = (ix >> bits) - tx0
+            if ty >= 0 and tx >= 0 and ty < table.shape[1] and tx < table.shape[2]:
+                t = table[p, ty, tx]
+                if t >= 0:
+                    v = np.int64(cells[t, iy & msk, ix & msk, NEAR])
+                    if v != NEAR_NONE_PACKED:
+                        cx = ix + (v >> 8)
+                        cy = iy + (((v & 0xFF) ^ 0x80) - 0x80)
+                        if (cx >> bits) != (ix >> bits) or (cy >> bits) != (iy >> bits):
+                            t = table[p, (cy >> bits) - ty0, (cx >> bits) - tx0]
+                        mv = np.int64(cells[t, cy & msk, cx & msk, MEAN])
+                        mx = (cx + 0.5 + (mv >> 8) * INV_MEAN_SCALE) * res
+                        my = (cy + 0.5 + (((mv & 0xFF) ^ 0x80) - 0x80) * INV_MEAN_SCALE) * res
+                        found = True
             if store:
                 corr[b, 0] = 1.0 if found else 0.0
                 corr[b, 1] = mx
@@ -264,11 +288,19 @@ def _eval(x, y, th, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, inv
             d2 = e * e
         else:
             d2 = ex * ex + ey * ey
-        lb, w = _beam(d2 * inv2s2, ell_t, w_t, log_a)
+        q = d2 * inv2s2
+        if q >= Q_MAX:
+            ll += log_a
+            continue
+        u = q * Q_STEPS
+        i = int(u)
+        f = u - i
+        lb = ell_t[i] + f * (ell_t[i + 1] - ell_t[i])
+        w = w_t[i] + f * (w_t[i + 1] - w_t[i])
         ll += lb
         if w > 0.5:
             n_in += 1
-        if want and w > 0.0:
+        if want:
             dpx = -s * prx - c * pry
             dpy = c * prx - s * pry
             if has_n:
@@ -302,12 +334,12 @@ def _eval(x, y, th, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, inv
     return ll, n_in
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _wrap(a):  # pragma: no cover - compiled
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _prior_terms(x, mu, info, want, H, g):  # pragma: no cover - compiled
     """Log density (up to a constant) of the Gaussian prior ``N(mu, diag(1/info))`` in the frame of
     ``mu`` at ``x``; with ``want`` adds its negative Hessian to ``H`` and its gradient to ``g``."""
@@ -334,7 +366,7 @@ def _prior_terms(x, mu, info, want, H, g):  # pragma: no cover - compiled
     return lp
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _solve3(A, b, out):  # pragma: no cover - compiled
     """Solve the symmetric 3x3 system ``A out = b`` (Cramer); False if singular."""
     a00, a01, a02 = A[0, 0], A[0, 1], A[0, 2]
@@ -354,7 +386,7 @@ def _solve3(A, b, out):  # pragma: no cover - compiled
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _objective(x, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, inv2s2, ell_t, w_t, log_a,
                gain, mu, info, use_prior, want, H, g, corr):  # pragma: no cover - compiled
     """``gain * loglik + log prior`` at ``x``; with ``want``: ``H`` (negative Hessian, GN) and ``g``
@@ -373,7 +405,7 @@ def _objective(x, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, inv2s
     return obj, ll, n_in
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _gn(x, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, sigmas, ell_t, w_t, log_a, gain, mu, info,
         use_prior, max_iter, max_step, max_rot):  # pragma: no cover - compiled
     """Levenberg-Marquardt from ``x`` with the kernel widths ``sigmas`` (coarse to fine).  Returns the
@@ -434,7 +466,7 @@ def _gn(x, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, sigmas, ell_
     return x, obj, ll, n_in, iters
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _search(x0, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, sigmas, ell_t, w_t, log_a, gain, mu,
             info, use_prior, max_iter, n_rot, rot_step, n_xy, xy_step, top):  # pragma: no cover - compiled
     """Wide match: the objective at the coarsest width on the lattice ``x0 + (i xy_step, j xy_step,
@@ -484,7 +516,7 @@ def _search(x0, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, sigmas,
     return bx, bo, bl, bn, evals
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _match(x0, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, sigmas, ell_t, w_t, log_a, gain, mu,
            info, use_prior, max_iter, min_inliers, n_rot, rot_step):  # pragma: no cover - compiled
     """Scan match from ``x0``; if fewer than ``min_inliers`` beams agree, also from the best rotations
@@ -502,7 +534,7 @@ def _match(x0, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, sigmas, 
     return x, ll, n_in, iters
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _between(a, b, out):  # pragma: no cover - compiled
     c = math.cos(a[2])
     s = math.sin(a[2])
@@ -513,7 +545,7 @@ def _between(a, b, out):  # pragma: no cover - compiled
     out[2] = _wrap(b[2] - a[2])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _compose(a, b, out):  # pragma: no cover - compiled
     c = math.cos(a[2])
     s = math.sin(a[2])
@@ -522,7 +554,7 @@ def _compose(a, b, out):  # pragma: no cover - compiled
     out[2] = _wrap(a[2] + b[2])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _gaussian_fit(pts, logw, out_mean, out_cov):  # pragma: no cover - compiled
     """Weighted mean ``(3,)`` and covariance ``(3, 3)`` of ``pts (K, 3)`` with log-weights ``logw``
     (angles taken relative to ``pts[0, 2]``); returns ``log sum exp(logw)``."""
@@ -562,7 +594,7 @@ def _gaussian_fit(pts, logw, out_mean, out_cov):  # pragma: no cover - compiled
     return mx + math.log(tot)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _chol3(A, L):  # pragma: no cover - compiled
     """Lower Cholesky factor of the symmetric 3x3 ``A``; False unless positive definite."""
     a00 = A[0, 0]
@@ -591,7 +623,7 @@ def _chol3(A, L):  # pragma: no cover - compiled
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _inv3(A, out):  # pragma: no cover - compiled
     """Inverse of the symmetric 3x3 ``A``; False if singular."""
     a00, a01, a02 = A[0, 0], A[0, 1], A[0, 2]
@@ -611,7 +643,7 @@ def _inv3(A, out):  # pragma: no cover - compiled
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _hermite_points(mode, L, u, out):  # pragma: no cover - compiled
     """``out[j] = mode + L u[j]`` (angle wrapped)."""
     for j in range(u.shape[0]):
@@ -620,7 +652,7 @@ def _hermite_points(mode, L, u, out):  # pragma: no cover - compiled
         out[j, 2] = _wrap(out[j, 2])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _hermite_moments(pts, logf, u, logw_gh, L, out_mean, out_cov, lr):  # pragma: no cover - compiled
     """Moments of ``f`` from its values at the Gauss-Hermite nodes ``pts = mode + L u`` of
     ``g = N(mode, L L^T)``: importance ratios ``r_j = w_j f(x_j) / g(x_j)`` (``w_j`` the quadrature
@@ -635,7 +667,7 @@ def _hermite_moments(pts, logf, u, logw_gh, L, out_mean, out_cov, lr):  # pragma
     return _gaussian_fit(pts, lr, out_mean, out_cov)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _sample_gaussian(mean, cov, z, floor, out):  # pragma: no cover - compiled
     """``out = mean + L z`` with ``L L^T = cov + diag(floor)`` (Cholesky, 3x3)."""
     a00 = cov[0, 0] + floor[0]
@@ -652,7 +684,7 @@ def _sample_gaussian(mean, cov, z, floor, out):  # pragma: no cover - compiled
     out[2] = _wrap(mean[2] + l20 * z[0] + l21 * z[1] + l22 * z[2])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _propose_many(table, tx0, ty0, bits, inv_res, res, cells, pts, nrm, pred, prior_std, z, improved, sigmas,
                   lsigma, ell_t, w_t, log_a, gain, wgain, max_iter, min_inliers, n_rot, rot_step, guide, n_rot_guide,
                   n_xy_guide, xy_step_guide, gh_u, gh_logw, out_pose, out_logw,
@@ -767,33 +799,40 @@ def _propose_many(table, tx0, ty0, bits, inv_res, res, cells, pts, nrm, pred, pr
 # ------------------------------------------------------------------------------------------------
 
 
-def hermite_nodes(order: int = 3) -> tuple[Array, Array]:
-    """Product Gauss-Hermite rule for a standard normal in 3 dimensions.
+def hermite_nodes(rule: str = "cubature") -> tuple[Array, Array]:
+    """Nodes and log weights of a quadrature rule for a standard normal in 3 dimensions.
 
     Parameters
     ----------
-    order : int
-        Points per axis (3: nodes ``0, +-sqrt(3)``, weights ``2/3, 1/6``; exact for polynomials up to
-        degree 5 in each coordinate).
+    rule : {"cubature", "hermite"}
+        ``"cubature"``: the third-degree spherical-radial rule of the cubature Kalman filter (Arasaratnam
+        & Haykin 2009), 6 nodes ``+-sqrt(3) e_i`` of weight 1/6; exact for all polynomials of degree 3
+        and for ``u_i^4``.  ``"hermite"``: the product Gauss-Hermite rule with 3 nodes per axis (27
+        nodes ``{0, +-sqrt(3)}^3``, weights products of ``2/3, 1/6``); exact up to degree 5 in each
+        coordinate.
 
     Returns
     -------
-    u : ndarray, shape (order**3, 3)
+    u : ndarray, shape (K, 3)
         Nodes.
-    log_w : ndarray, shape (order**3,)
+    log_w : ndarray, shape (K,)
         Log weights (the weights sum to 1).
     """
-    if isinstance(order, bool) or not isinstance(order, int | np.integer) or not 1 <= order <= 10:
-        raise ValueError(f"order: expected an integer in 1..10, got {order!r}")
-    x, w = np.polynomial.hermite_e.hermegauss(int(order))
-    w = w / w.sum()
-    U = np.stack(np.meshgrid(x, x, x, indexing="ij"), axis=-1).reshape(-1, 3)
-    W = np.einsum("i,j,k->ijk", w, w, w).ravel()
-    return np.ascontiguousarray(U), np.log(W)
+    if rule == "cubature":
+        r = math.sqrt(3.0)
+        U = np.concatenate([r * np.eye(3), -r * np.eye(3)])
+        return np.ascontiguousarray(U), np.full(6, math.log(1.0 / 6.0))
+    if rule == "hermite":
+        x, w = np.polynomial.hermite_e.hermegauss(3)
+        w = w / w.sum()
+        U = np.stack(np.meshgrid(x, x, x, indexing="ij"), axis=-1).reshape(-1, 3)
+        W = np.einsum("i,j,k->ijk", w, w, w).ravel()
+        return np.ascontiguousarray(U), np.log(W)
+    raise ValueError(f"rule: expected 'cubature' or 'hermite', got {rule!r}")
 
 
 def proposal_gaussian(
-    log_f: Callable[[Array], Array], mode: ArrayLike, cov: ArrayLike, *, order: int = 3
+    log_f: Callable[[Array], Array], mode: ArrayLike, cov: ArrayLike, *, rule: str = "cubature"
 ) -> tuple[Array, Array, float, Array]:
     """The Gaussian of the improved proposal, fitted to a function at Gauss-Hermite nodes.
 
@@ -805,8 +844,8 @@ def proposal_gaussian(
     * ``eta = sum_j r_j``, an estimate of ``int f(x) dx`` (the weight factor of the particle),
     * ``mean = sum_j r_j x_j / eta``, ``cov' = sum_j r_j (x_j - mean)(x_j - mean)^T / eta``.
 
-    They are exact when ``f`` is proportional to a Gaussian with covariance ``cov``, whatever its mean
-    within the nodes' reach.
+    They are exact when ``f`` is proportional to ``N(mode, cov)``; with the 27-node rule also when ``f``
+    is any Gaussian whose covariance is diagonal in the frame of ``L``.
 
     Parameters
     ----------
@@ -815,8 +854,8 @@ def proposal_gaussian(
     mode : array_like, shape (3,)
     cov : array_like, shape (3, 3)
         Positive definite.
-    order : int
-        Nodes per axis.
+    rule : {"cubature", "hermite"}
+        Quadrature rule (:func:`hermite_nodes`).
 
     Returns
     -------
@@ -835,7 +874,7 @@ def proposal_gaussian(
     L = np.empty((3, 3))
     if not _chol3(np.ascontiguousarray(c), L):
         raise ValueError("cov: not positive definite")
-    u, lw = hermite_nodes(order)
+    u, lw = hermite_nodes(rule)
     pts = np.empty((u.shape[0], 3))
     _hermite_points(m, L, u, pts)
     vals = np.ascontiguousarray(log_f(pts.copy()), dtype=np.float64)

@@ -60,14 +60,14 @@ MEAN_SCALE = 256.0
 HITS, VISITS, MEAN, NEAR = 0, 1, 2, 3
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def pack2(a, b):  # pragma: no cover - compiled
     """Two int8 values in one int16 (``a`` high byte, ``b`` low byte)."""
     v = ((a & 0xFF) << 8) | (b & 0xFF)
     return np.int16(v - 65536 if v >= 32768 else v)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def unpack2(v):  # pragma: no cover - compiled
     """Inverse of :func:`pack2`."""
     v = int(v)
@@ -86,7 +86,7 @@ _INT16_MAX = 32767
 # ------------------------------------------------------------------------------------------------
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _alloc(refs, free, meta):  # pragma: no cover - compiled
     """Pop a free tile id (or take a fresh one); its count is set to 1.  The caller checked capacity."""
     if meta[0] > 0:
@@ -100,7 +100,7 @@ def _alloc(refs, free, meta):  # pragma: no cover - compiled
     return t
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _release(t, refs, free, meta):  # pragma: no cover - compiled
     refs[t] -= 1
     if refs[t] == 0:
@@ -108,13 +108,13 @@ def _release(t, refs, free, meta):  # pragma: no cover - compiled
         meta[0] += 1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _clear_tile(t, cells):  # pragma: no cover - compiled
     cells[t, :, :, 0:3] = 0
     cells[t, :, :, NEAR] = NEAR_NONE_PACKED
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _lookup(table, p, ix, iy, tx0, ty0, bits):  # pragma: no cover - compiled
     """Tile id holding cell ``(ix, iy)`` in particle ``p``'s map, -1 if none (or outside the table)."""
     ty = (iy >> bits) - ty0
@@ -124,7 +124,7 @@ def _lookup(table, p, ix, iy, tx0, ty0, bits):  # pragma: no cover - compiled
     return table[p, ty, tx]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _writable(table, p, ix, iy, tx0, ty0, bits, cells, refs, free, meta):  # pragma: no cover - compiled
     """Tile id of cell ``(ix, iy)`` that particle ``p`` may write: allocated if missing, copied if shared.
 
@@ -148,7 +148,7 @@ def _writable(table, p, ix, iy, tx0, ty0, bits, cells, refs, free, meta):  # pra
     return t
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _occupied_at(table, p, ix, iy, tx0, ty0, bits, cells, occ_thresh):  # pragma: no cover - compiled
     t = _lookup(table, p, ix, iy, tx0, ty0, bits)
     if t < 0:
@@ -163,7 +163,7 @@ def _occupied_at(table, p, ix, iy, tx0, ty0, bits, cells, occ_thresh):  # pragma
 # ------------------------------------------------------------------------------------------------
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _nearest_search(table, p, qx, qy, tx0, ty0, bits, cells, occ_thresh, radius):  # pragma: no cover
     """Offset ``(dx, dy)`` to the nearest occupied cell within ``radius`` of ``(qx, qy)`` (exhaustive;
     ties go to the first in row order); ``(NEAR_NONE, 0)`` if none."""
@@ -180,7 +180,7 @@ def _nearest_search(table, p, qx, qy, tx0, ty0, bits, cells, occ_thresh, radius)
     return bx, by
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _set_near(table, p, qx, qy, packed, tx0, ty0, bits, cells, refs, free, meta):  # pragma: no cover
     """Write ``near(q) = packed`` if it differs (copying or allocating the tile only then)."""
     m = (1 << bits) - 1
@@ -195,7 +195,7 @@ def _set_near(table, p, qx, qy, packed, tx0, ty0, bits, cells, refs, free, meta)
         cells[t, qy & m, qx & m, NEAR] = packed
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _update_near(table, p, buf, n, tx0, ty0, bits, cells, refs, free, meta, occ_thresh, radius):  # pragma: no cover
     """Repair the ``near`` field after the cells in ``buf[:n]`` changed state.
 
@@ -230,6 +230,7 @@ def _update_near(table, p, buf, n, tx0, ty0, bits, cells, refs, free, meta, occ_
             change[nc, 0] = cx
             change[nc, 1] = cy
             kinds[nc] = 1 if now else 0
+            meta[4 if now else 5] += 1
             nc += 1
         k = j
     # cells that became free: re-search their dependants among the occupied cells near them
@@ -251,13 +252,7 @@ def _update_near(table, p, buf, n, tx0, ty0, bits, cells, refs, free, meta, occ_
                 if t < 0 or cells[t, qy & m, qx & m, NEAR] != pack2(-dx, -dy):
                     continue
                 if nd < 0:
-                    nd = 0
-                    for ey in range(-R2, R2 + 1):
-                        for ex in range(-R2, R2 + 1):
-                            if _occupied_at(table, p, cx + ex, cy + ey, tx0, ty0, bits, cells, occ_thresh):
-                                cand[nd, 0] = cx + ex
-                                cand[nd, 1] = cy + ey
-                                nd += 1
+                    nd = _gather_occupied(table, p, cx, cy, R2, tx0, ty0, bits, cells, occ_thresh, cand)
                 best = r2 + 1
                 packed = NEAR_NONE_PACKED
                 for i in range(nd):
@@ -271,26 +266,83 @@ def _update_near(table, p, buf, n, tx0, ty0, bits, cells, refs, free, meta, occ_
     for k in range(nc):
         if kinds[k] != 1:
             continue
-        cx = change[k, 0]
-        cy = change[k, 1]
-        for dy in range(-radius, radius + 1):
-            for dx in range(-radius, radius + 1):
-                d2 = dx * dx + dy * dy
-                if d2 > r2:
-                    continue
-                qx = cx + dx
-                qy = cy + dy
-                t = _lookup(table, p, qx, qy, tx0, ty0, bits)
+        _propagate(table, p, change[k, 0], change[k, 1], tx0, ty0, bits, cells, refs, free, meta, radius)
+
+
+@njit(cache=True, error_model="numpy")
+def _gather_occupied(table, p, cx, cy, r, tx0, ty0, bits, cells, occ_thresh, out):  # pragma: no cover - compiled
+    """Write the occupied cells of the square ``|dx|, |dy| <= r`` around ``(cx, cy)`` to ``out``; count."""
+    m = (1 << bits) - 1
+    T = 1 << bits
+    TY = table.shape[1]
+    TX = table.shape[2]
+    nd = 0
+    for qy in range(cy - r, cy + r + 1):
+        ty = (qy >> bits) - ty0
+        if ty < 0 or ty >= TY:
+            continue
+        ly = qy & m
+        qx = cx - r
+        while qx <= cx + r:
+            seg_end = min(cx + r, ((qx >> bits) + 1) * T - 1)
+            tx = (qx >> bits) - tx0
+            if tx >= 0 and tx < TX:
+                t = table[p, ty, tx]
                 if t >= 0:
-                    v = cells[t, qy & m, qx & m, NEAR]
+                    for x in range(qx, seg_end + 1):
+                        h = cells[t, ly, x & m, HITS]
+                        if h > 0 and h >= occ_thresh * cells[t, ly, x & m, VISITS]:
+                            out[nd, 0] = x
+                            out[nd, 1] = qy
+                            nd += 1
+            qx = seg_end + 1
+    return nd
+
+
+@njit(cache=True, error_model="numpy")
+def _propagate(table, p, cx, cy, tx0, ty0, bits, cells, refs, free, meta, radius):  # pragma: no cover - compiled
+    """The occupied cell ``(cx, cy)`` lowers ``near`` of the cells within ``radius``: row by row, one
+    tile look-up per run of cells in a tile, the tile made writable only when a value changes."""
+    m = (1 << bits) - 1
+    T = 1 << bits
+    r2 = radius * radius
+    TY = table.shape[1]
+    TX = table.shape[2]
+    for dy in range(-radius, radius + 1):
+        qy = cy + dy
+        ty = (qy >> bits) - ty0
+        if ty < 0 or ty >= TY:
+            continue
+        w = int(math.sqrt(r2 - dy * dy))
+        qx = cx - w
+        x_end = cx + w
+        ly = qy & m
+        while qx <= x_end:
+            tx = (qx >> bits) - tx0
+            seg_end = min(x_end, ((qx >> bits) + 1) * T - 1)
+            if tx < 0 or tx >= TX:
+                qx = seg_end + 1
+                continue
+            t = table[p, ty, tx]
+            writable = t >= 0 and refs[t] == 1
+            for x in range(qx, seg_end + 1):
+                dx = x - cx
+                d2 = dx * dx + dy * dy
+                if t >= 0:
+                    v = np.int64(cells[t, ly, x & m, NEAR])
                     if v != NEAR_NONE_PACKED:
-                        ox, oy = unpack2(v)
+                        ox = v >> 8
+                        oy = ((v & 0xFF) ^ 0x80) - 0x80
                         if ox * ox + oy * oy <= d2:
                             continue
-                _set_near(table, p, qx, qy, pack2(-dx, -dy), tx0, ty0, bits, cells, refs, free, meta)
+                if not writable:
+                    t = _writable(table, p, x, qy, tx0, ty0, bits, cells, refs, free, meta)
+                    writable = True
+                cells[t, ly, x & m, NEAR] = pack2(-dx, -dy)
+            qx = seg_end + 1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _insert_scan(table, p, tx0, ty0, bits, inv_res, cells, refs, free, meta, lx0, ly0, ex, ey, is_hit,
                  occ_thresh, radius, buf):  # pragma: no cover - compiled
     """Insert one scan into particle ``p``'s map.
@@ -384,7 +436,7 @@ def _insert_scan(table, p, tx0, ty0, bits, inv_res, cells, refs, free, meta, lx0
     return buf
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _insert_many(table, particles, start, tx0, ty0, bits, inv_res, cells, refs, free, meta, laser_xy, ex, ey,
                  is_hit, occ_thresh, radius, need):  # pragma: no cover - compiled
     """Insert a scan into the maps of ``particles[start:]``; ``laser_xy (P, 2)``, ``ex, ey (P, B)``.
@@ -401,7 +453,7 @@ def _insert_many(table, particles, start, tx0, ty0, bits, inv_res, cells, refs, 
     return -1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _resample_tables(table, idx, refs, free, meta):  # pragma: no cover - compiled
     """New tables ``table[idx]`` with the reference counts moved accordingly."""
     n_new = idx.shape[0]
@@ -425,7 +477,7 @@ def _resample_tables(table, idx, refs, free, meta):  # pragma: no cover - compil
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _dense(table, p, bits, cells, y_lo, y_hi, x_lo, x_hi):  # pragma: no cover - compiled
     """Cells ``(H, W, 4)`` of the tile rectangle ``[y_lo, y_hi) x [x_lo, x_hi)`` of table ``p``
     (unobserved tiles: zeros, near ``NEAR_NONE_PACKED``)."""
@@ -564,8 +616,8 @@ class TileMaps:
         self.cells = np.zeros((capacity, T, T, 4), dtype=np.int16)
         self.refs = np.zeros(capacity, dtype=np.int32)
         self.free = np.zeros(capacity, dtype=np.int32)
-        #: [free count, high water, copies, allocations]
-        self.meta = np.zeros(4, dtype=np.int64)
+        #: [free count, high water, copies, allocations, cells that became occupied, ... free]
+        self.meta = np.zeros(6, dtype=np.int64)
 
     @property
     def capacity(self) -> int:
