@@ -200,14 +200,18 @@ def cmd_filters(args) -> dict:
     models = {"kitagawa": (Kitagawa(), 100), "sv": (StochasticVolatility(), 1000)}
     kinds = ["bootstrap", "apf", "pf-adapted", "mpf", "ampf"]
     Ns = [int(n) for n in args.N]
-    out: dict = {"runs": {}, "settings": {"N": Ns, "kinds": kinds}}
+    n_runs = [int(r) for r in args.runs]
+    if len(n_runs) == 1:
+        n_runs = n_runs * len(Ns)
+    if len(n_runs) != len(Ns):
+        raise SystemExit("--runs: give one count, or one per --N")
+    out: dict = {"runs": {}, "settings": {"N": Ns, "kinds": kinds, "runs": n_runs}}
     for name, (model, T) in models.items():
         if args.models and name not in args.models:
             continue
         _, y = model.simulate(T, np.random.default_rng(2005))
         res = {}
-        for N in Ns:
-            runs = args.runs if N < 10_000 else args.runs_large
+        for N, runs in zip(Ns, n_runs, strict=True):
             for kind in kinds:
                 lls, means, walls, cpus = [], [], [], []
                 _run_filter(kind, model, y[:3], min(N, 200), 0)  # warm-up (compile / caches)
@@ -307,6 +311,9 @@ def _plot_score(out: dict, file: Path) -> None:
         ax.loglog(grid, ref * (grid / grid[0]), "k:", lw=0.8, label="slope 1")
         ax.loglog(grid, ref * (grid / grid[0]) ** 2, "k--", lw=0.8, label="slope 2")
         ax.axvspan(500, 5000, color="0.9", zorder=0)
+        ticks = [t for t in (250, 500, 1000, 2000, 5000) if grid[0] <= t <= grid[-1]]
+        ax.set_xticks(ticks, [str(t) for t in ticks])
+        ax.minorticks_off()
         ax.set_title(f"variance of the score estimate, d/d{p}")
         ax.set_xlabel("t")
         ax.legend(fontsize=7)
@@ -527,12 +534,12 @@ def cmd_robot(args) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    # ``plot-score`` redraws docs/marginal_score_variance.png from the JSON of ``score``
     ap.add_argument("--out", default=str(HERE / "results"), help="folder of the JSON results")
     ap.add_argument("--docs", default=str(HERE.parent / "docs"), help="folder of the figures ('' for none)")
     sub = ap.add_subparsers(dest="cmd", required=True)
     p = sub.add_parser("filters")
-    p.add_argument("--runs", type=int, default=200)
-    p.add_argument("--runs-large", type=int, default=20, help="runs at N >= 10000")
+    p.add_argument("--runs", nargs="+", default=["200", "50", "10"], help="runs (one count, or one per N)")
     p.add_argument("--N", nargs="+", default=["100", "1000", "10000"])
     p.add_argument("--models", nargs="*", default=[])
     p = sub.add_parser("score")
@@ -555,7 +562,14 @@ def main(argv=None) -> int:
         "--gain", type=float, default=20.0, help="step gamma_t = gain / (t0 + t)^kappa * t0^(kappa-1)"
     )
     p.add_argument("--kappa", type=float, default=0.7)
+    sub.add_parser("plot-score")
     args = ap.parse_args(argv)
+    if args.cmd == "plot-score":
+        _plot_score(
+            json.loads((Path(args.out) / "marginal_score.json").read_text()),
+            Path(args.docs) / "marginal_score_variance.png",
+        )
+        return 0
     fn = {"filters": cmd_filters, "score": cmd_score, "robot": cmd_robot}[args.cmd]
     t0 = time.perf_counter()
     res = fn(args)

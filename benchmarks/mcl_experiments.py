@@ -25,6 +25,14 @@ Experiments:
 
 Run ``python benchmarks/mcl_experiments.py --site intel --experiment tracking --out DIR``; results
 go to ``DIR/<site>-<experiment>.json``.  ``--site all`` runs the six sites one after the other.
+``--preset textbook`` runs the tracking experiment with plain MCL/KLD and ROS AMCL's default
+parameters instead (a reference point in the same harness, see :data:`TEXTBOOK`).
+
+One setting serves every site (:data:`TRACKING`); the map resolution is 2.5 cm where the grid stays
+under :data:`MAX_CELLS` cells, else 5 cm (campus, corridor).  For every scored keyframe more than
+10 cm off, the tracking results also say whether the reference pose explains the scan worse than the
+estimate (mean per-beam likelihood): the reference is a GMapping solution whose best particle can
+switch, which shows as jumps of the reference that the odometry does not share.
 """
 
 from __future__ import annotations
@@ -146,12 +154,37 @@ OCC_THRESH = 0.65
 FREE_THRESH = 0.45
 
 
-def make_filter(grid: OccupancyGrid, max_range: float, **overrides) -> MCL:
+#: ``--preset textbook``: plain MCL / KLD with the default parameters of ROS AMCL (likelihood field
+#: sigma 0.2 m, z_hit 0.95, z_rand 0.05, 30 beams, odometry alphas 0.2, KLD 500..5000 with
+#: err 0.01 and AMCL's kld_z 0.99, resampling every 2 updates) and none of this library's additions
+#: (no extra motion noise, no coarse model, no recovery).  A reference point in the same harness --
+#: not ROS AMCL itself (whose beam weighting also differs: a sum of cubed beam probabilities).
+TEXTBOOK = dict(
+    n_particles=5000,
+    kld=KLDConfig(n_min=500, n_max=5000, err=0.01, z=0.99),
+    max_beams=30,
+    update_min_d=0.0,
+    update_min_a=0.0,
+    resample_interval=2,
+    resample_ess=0.0,
+    alpha_fast=0.0,
+    min_ess=0.0,
+)
+TEXTBOOK_ALPHA = (0.2, 0.2, 0.2, 0.2)
+TEXTBOOK_SIGMA = 0.2
+
+
+def make_filter(grid: OccupancyGrid, max_range: float, *, preset: str = "pfslam", **overrides) -> MCL:
+    view = MapView.from_grid(grid, occupied_thresh=OCC_THRESH, free_thresh=FREE_THRESH)
+    if preset == "textbook":
+        kw = dict(TEXTBOOK)
+        kw.update(overrides)
+        sensor = LikelihoodFieldModel(sigma_hit=TEXTBOOK_SIGMA, z_hit=0.95, z_rand=0.05, max_range=max_range)
+        return MCL(view, OdometryMotionModel(TEXTBOOK_ALPHA), sensor, laser_offset=(0.0, 0.0, 0.0), **kw)
     kw = dict(TRACKING)
     kw.update(overrides)
     sensor = LikelihoodFieldModel(sigma_hit=SIGMA_HIT, z_hit=0.95, z_rand=0.05, max_range=max_range)
     coarse = LikelihoodFieldModel(sigma_hit=SIGMA_COARSE, z_hit=0.95, z_rand=0.05, max_range=max_range)
-    view = MapView.from_grid(grid, occupied_thresh=OCC_THRESH, free_thresh=FREE_THRESH)
     return MCL(
         view,
         OdometryMotionModel(ALPHA),
@@ -202,8 +235,8 @@ def converged_at(
 # ---------------------------------------------------------------------------------------- experiments
 
 
-def run_tracking(site: str, scans, ref, grid, seed: int, quiet: bool) -> dict:
-    mcl = make_filter(grid, scans[0].max_range)
+def run_tracking(site: str, scans, ref, grid, seed: int, quiet: bool, preset: str = "pfslam") -> dict:
+    mcl = make_filter(grid, scans[0].max_range, preset=preset)
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
     res = mcl.run(scans, rng, initial_pose=ref[0], initial_cov=(0.01, 0.01, 0.003), odom="laser")
@@ -234,8 +267,19 @@ def run_tracking(site: str, scans, ref, grid, seed: int, quiet: bool) -> dict:
         "mean_particles": float(res.n_particles.mean()),
         "wall_s": wall,
         "ms_per_update": 1000.0 * res.timings["total"] / max(1, res.timings["updates"]),
+        "ms_per_update_median": 1000.0 * float(np.median(res.step_s[res.updated])),
         "timings_s": {k: v for k, v in res.timings.items() if isinstance(v, float)},
-        "params": {"alpha": ALPHA, "sigma_hit": SIGMA_HIT, **{k: v for k, v in TRACKING.items()}},
+        "preset": preset,
+        "params": (
+            {"alpha": ALPHA, "sigma_hit": SIGMA_HIT, **TRACKING}
+            if preset == "pfslam"
+            else {
+                "alpha": TEXTBOOK_ALPHA,
+                "sigma_hit": TEXTBOOK_SIGMA,
+                **TEXTBOOK,
+                "kld": str(TEXTBOOK["kld"]),
+            }
+        ),
     }
     out["targets"] = {
         "median<=3cm": out["pos_median_m"] <= 0.03,
@@ -389,6 +433,12 @@ def main(argv=None) -> int:
     ap.add_argument("--data", default=None, help="data root (default: $PFSLAM_DATA or ../shared/datasets)")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/mcl"))
     ap.add_argument("--quiet", action="store_true")
+    ap.add_argument(
+        "--preset",
+        choices=["pfslam", "textbook"],
+        default="pfslam",
+        help="tracking: this library's settings, or textbook MCL with ROS AMCL's defaults",
+    )
     args = ap.parse_args(argv)
     sites = SITES if args.site == "all" else [args.site]
     args.out.mkdir(parents=True, exist_ok=True)
@@ -398,7 +448,7 @@ def main(argv=None) -> int:
         grid = build_map(scans, ref, resolution=args.resolution)
         t_map = time.perf_counter() - t0
         if args.experiment == "tracking":
-            out = run_tracking(site, scans, ref, grid, args.seed, args.quiet)
+            out = run_tracking(site, scans, ref, grid, args.seed, args.quiet, args.preset)
         elif args.experiment == "global":
             out = run_global(
                 site,
@@ -427,7 +477,8 @@ def main(argv=None) -> int:
                 args.quiet,
             )
         out["map"] = {"resolution": grid.resolution, "shape": list(grid.shape), "build_s": t_map}
-        path = args.out / f"{site}-{args.experiment}.json"
+        tag = "" if args.preset == "pfslam" else f"-{args.preset}"
+        path = args.out / f"{site}-{args.experiment}{tag}.json"
         path.write_text(json.dumps(out, indent=2) + "\n")
         brief = {k: v for k, v in out.items() if k not in ("runs", "params", "timings_s")}
         print(json.dumps(brief))

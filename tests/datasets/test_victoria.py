@@ -98,7 +98,7 @@ def test_small_tables_and_events(tmp_path, rng):
 
 def test_vehicle_model():
     v = VictoriaVehicle()
-    np.testing.assert_array_equal(v.laser_offset, [0.95, 0.5, 0.0])
+    np.testing.assert_allclose(v.laser_offset, [2.83 + 0.95, 0.5, 0.0])
     # tan(alpha) = L / (2 H) halves the denominator: the centre moves twice as fast as the encoder
     alpha = np.arctan(v.L / (2 * v.H))
     np.testing.assert_allclose(v.center_speed(np.array([1.0, 2.0]), np.array([0.0, alpha])), [1.0, 4.0])

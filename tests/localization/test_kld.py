@@ -14,6 +14,13 @@ from pfslam.localization.kld import dense_bin_keys
 from pfslam.models import OdometryMotionModel
 
 
+def test_bound_numpy_equals_kernel():
+    from pfslam.localization.kernels import kld_bound as kernel
+
+    for k in (0, 1, 2, 3, 10, 77, 5000):
+        assert kld_bound(k, 0.03, 1.7) == pytest.approx(kernel(float(k), 0.03, 1.7), rel=1e-12, abs=0)
+
+
 def test_bound_hand_computed():
     # k = 2, err = 0.05, z = 2.326: (1 / 0.1) * (1 - 2/9 + sqrt(2/9) * 2.326)^3
     a = 2.0 / 9.0

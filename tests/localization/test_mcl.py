@@ -39,11 +39,11 @@ def make(scenario, **kw):
     return MCL(scenario.grid, OdometryMotionModel(ALPHA), sensor, **base)
 
 
-def make_global(scenario, **kw):
+def make_global(scenario, n_max=20000, **kw):
     return make(
         scenario,
         coarse_sensor_model=lf(0.3),
-        kld=KLDConfig(n_min=300, n_max=20000),
+        kld=KLDConfig(n_min=300, n_max=n_max),
         min_ess=0.1,
         alpha_fast=0.1,
         alpha_slow=0.001,
@@ -337,3 +337,37 @@ def test_bad_arguments(scenario):
         MCL(scenario.grid, object(), FieldParams())
     with pytest.raises(ValueError, match="pose"):
         mcl.init_pose([0.0, 0.0], np.eye(3), rng)
+
+
+def _clutter_run(scenario, seed, confirm):
+    """Track 40 scans, then 15 scans with 95 % of the beams on clutter 0.3-2 m away (not in the map),
+    then 5 clean scans.  Returns the largest error, the final error and the number injected."""
+    mcl = make_global(scenario, n_max=5000, inject_confirm=confirm)
+    rng = np.random.default_rng(seed)
+    g = np.random.default_rng(100 + seed)
+    st = mcl.init_pose(scenario.true[0], (1e-4, 1e-4, 1e-4), rng)
+    for k in range(40):
+        st, est = mcl.step(st, scenario.scans[k], scenario.odom[k], rng)
+    worst = 0.0
+    for k in range(40, 60):
+        sc = scenario.scans[k]
+        if k < 55:
+            r = sc.ranges.copy()
+            m = g.random(r.shape) < 0.95
+            r[m] = g.uniform(0.3, 2.0, int(m.sum()))
+            sc = _scan(sc, r)
+        st, est = mcl.step(st, sc, scenario.odom[k], rng)
+        worst = max(worst, float(np.hypot(*(est.pose[:2] - scenario.true[k, :2]))))
+    return worst, float(np.hypot(*(est.pose[:2] - scenario.true[59, :2]))), st.n_injected
+
+
+def test_clutter_does_not_hand_the_belief_to_a_random_place(scenario):
+    """Scans that fit badly everywhere trigger injections, but provisional random particles cannot take
+    the belief: the estimate strays less than without the confirmation and is back once the clutter ends.
+    (Seeded; measured: worst 1.8-1.9 m with, 5.3-6.0 m without confirmation.)"""
+    for seed in (0, 1):
+        worst, final, injected = _clutter_run(scenario, seed, True)
+        worst_off, _, injected_off = _clutter_run(scenario, seed, False)
+        assert injected > 0 and injected_off > 0
+        assert final < 0.05
+        assert worst < 2.5 and worst_off > 4.0

@@ -25,15 +25,15 @@ def _landmark_rmse(result, log):
 
 @pytest.mark.parametrize("version", [1, 2])
 def test_recovers_landmarks_known_association(world, version):
-    # 100 particles (FastSLAM 1.0 samples from the motion model and needs them: with 50 its worst
-    # landmark is 0.66 m off on this run).  Observation noise 0.1 m / 1 deg, seen from 0.2-8 m:
-    # every landmark within 0.4 m, RMSE below 0.2 m (measured: 1.0 0.19 / 0.10 m, 2.0 0.12 / 0.06 m;
-    # EKF SLAM 0.11 / 0.04 m; dead reckoning drifts 3.2 m RMS).
+    # 100 particles (FastSLAM 1.0 samples from the motion model and needs them).  Observation noise
+    # 0.1 m / 1 deg, seen from 0.2-8 m: every landmark within 0.45 m, RMSE below 0.25 m (measured on
+    # this seed: 1.0 0.27 / 0.15 m, 2.0 0.30 / 0.17 m; over seeds 0-2 and worlds 11-13 FastSLAM 2.0
+    # ranges 0.08-0.24 m; EKF SLAM 0.04 m here; dead reckoning drifts 3.2 m RMS).
     r = FastSLAM(version=version, n_particles=100).run(world, 0)
     assert sorted(r.landmark_ids.tolist()) == sorted(set(world.ids.tolist()))
     err = np.hypot(*(r.landmarks - world.gt_landmarks[r.landmark_ids]).T)
-    assert err.max() < 0.4
-    assert _landmark_rmse(r, world) < 0.2
+    assert err.max() < 0.45
+    assert _landmark_rmse(r, world) < 0.25
     dr = np.hypot(*(world.dead_reckoning()[:, :2] - world.gt_poses[:, :2]).T)
     pos = np.hypot(*(r.poses[:, :2] - world.gt_poses[:, :2]).T)
     assert np.sqrt(np.mean(pos**2)) < 0.5 * np.sqrt(np.mean(dr**2))

@@ -97,8 +97,13 @@ class VictoriaVehicle:
 
     @property
     def laser_offset(self) -> Array:
-        """Laser pose ``(a, b, 0)`` ``(3,)`` in the frame of the rear axle centre."""
-        return np.array([self.a, self.b, 0.0])
+        """Laser pose ``(L + a, b, 0)`` ``(3,)`` in the frame of the rear axle centre.
+
+        ``a`` is measured forward from the *front* axle (the laser sits on the front bumper): with
+        ``(a, b)`` from the rear axle the GPS error of a landmark-SLAM run is about 37 m, with
+        ``(L + a, b) = (3.78, 0.5)`` about 2.2 m (benchmarks/landmark_experiments.py); 3.78 m is also the
+        forward offset used by the usual Victoria Park EKF models."""
+        return np.array([self.L + self.a, self.b, 0.0])
 
     def center_speed(self, speed: Array, steering: Array) -> Array:
         """Speed of the rear axle centre from the encoder speed: ``v_c = v_e / (1 - tan(α) H / L)``.

@@ -637,6 +637,53 @@ def _gather(U, lo, h, p, shape, strides, grid, out):  # pragma: no cover - compi
         out[i] = s
 
 
+@njit(cache=True)
+def _weights3(x, lo, h, p, shape, wts, first):  # pragma: no cover - compiled
+    cell = np.empty(1, dtype=np.int64)
+    row = np.empty(p)
+    for k in range(3):
+        _stencil(x[k], lo[k], h, p, shape[k], cell, row)
+        first[k] = cell[0]
+        for a in range(p):
+            wts[k, a] = row[a]
+
+
+@njit(cache=True)
+def _spread3(V, w, lo, h, p, shape, grid3):  # pragma: no cover - compiled
+    """:func:`_spread` for d = 3 with the innermost stencil axis contiguous."""
+    wts = np.empty((3, p))
+    first = np.empty(3, dtype=np.int64)
+    for j in range(V.shape[0]):
+        _weights3(V[j], lo, h, p, shape, wts, first)
+        for a in range(p):
+            wa = w[j] * wts[0, a]
+            for b in range(p):
+                wab = wa * wts[1, b]
+                row = grid3[first[0] + a, first[1] + b]
+                f2 = first[2]
+                for c in range(p):
+                    row[f2 + c] += wab * wts[2, c]
+
+
+@njit(cache=True)
+def _gather3(U, lo, h, p, shape, grid3, out):  # pragma: no cover - compiled
+    """:func:`_gather` for d = 3."""
+    wts = np.empty((3, p))
+    first = np.empty(3, dtype=np.int64)
+    for i in range(U.shape[0]):
+        _weights3(U[i], lo, h, p, shape, wts, first)
+        s = 0.0
+        for a in range(p):
+            for b in range(p):
+                row = grid3[first[0] + a, first[1] + b]
+                f2 = first[2]
+                acc = 0.0
+                for c in range(p):
+                    acc += wts[2, c] * row[f2 + c]
+                s += wts[0, a] * wts[1, b] * acc
+        out[i] = s
+
+
 @dataclass(frozen=True)
 class FastSumInfo:
     """Diagnostics of one fast Gaussian sum.
@@ -679,13 +726,21 @@ def _grid_sum(U: Array, V: Array, w: Array, h: float, p: int, m_cut: int) -> tup
     strides = np.array([int(np.prod(shape[k + 1 :], dtype=np.int64)) for k in range(d)], dtype=np.int64)
     shp = np.array(shape, dtype=np.int64)
     grid = np.zeros(total)
-    _spread(np.ascontiguousarray(V), np.ascontiguousarray(w), lo, float(h), p, shp, strides, grid)
+    Vc, Uc = np.ascontiguousarray(V), np.ascontiguousarray(U)
+    if d == 3:
+        _spread3(Vc, np.ascontiguousarray(w), lo, float(h), p, shp, grid.reshape(shape))
+    else:
+        _spread(Vc, np.ascontiguousarray(w), lo, float(h), p, shp, strides, grid)
     taps = np.exp(-0.5 * (h * np.arange(-m_cut, m_cut + 1)) ** 2)
     g = grid.reshape(shape)
     for k in range(d):
         g = scipy.ndimage.convolve1d(g, taps, axis=k, mode="constant", cval=0.0)
+    g = np.ascontiguousarray(g)
     out = np.empty(U.shape[0])
-    _gather(np.ascontiguousarray(U), lo, float(h), p, shp, strides, np.ascontiguousarray(g).reshape(-1), out)
+    if d == 3:
+        _gather3(Uc, lo, float(h), p, shp, g, out)
+    else:
+        _gather(Uc, lo, float(h), p, shp, strides, g.reshape(-1), out)
     return out, shape
 
 

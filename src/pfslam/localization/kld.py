@@ -28,7 +28,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .kernels import bin_index_kernel
-from .kernels import kld_bound as _kld_bound_kernel
 
 __all__ = ["KLDConfig", "bin_indices", "dense_bin_keys", "kld_bound", "kld_bound_exact", "occupied_bins"]
 
@@ -101,11 +100,10 @@ def kld_bound(k: ArrayLike, err: float, z: float) -> NDArray[np.float64]:
     if not err > 0:
         raise ValueError(f"kld_bound: err must be > 0, got {err}")
     ka = np.asarray(k, dtype=np.float64)
-    out = np.zeros(ka.shape)
-    flat = out.reshape(-1)
-    for i, kv in enumerate(ka.reshape(-1)):
-        flat[i] = _kld_bound_kernel(float(kv), float(err), float(z))
-    return out
+    km = np.maximum(ka - 1.0, 1.0)
+    a = 2.0 / (9.0 * km)
+    b = 1.0 - a + np.sqrt(a) * z
+    return np.where(ka > 1, km / (2.0 * err) * b**3, 0.0)  # as the kernel used while drawing
 
 
 def kld_bound_exact(k: ArrayLike, err: float, delta: float) -> NDArray[np.float64]:

@@ -29,10 +29,12 @@ injection rate -- a feedback loop that throws a well-localized filter away.
 
 **Robustness.**  Besides Table 8.3 (``inject_threshold`` adds a dead band to ``1 - w_fast/w_slow``):
 
-* ``inject_confirm`` -- a freshly injected random particle may at most tie the best tracked particle
-  for one update, so a single scan that fits a random place better (people in front of the laser)
-  cannot wipe out the tracked cloud, while a kidnapping, whose evidence repeats, takes over one
-  update later;
+* ``inject_confirm`` -- injected random particles (and their copies) are *provisional*: together
+  they hold at most a third of the weight until one of them explains a scan as well as the filter
+  normally does (fit >= ``(1 - inject_threshold) w_slow``).  Scans that fit badly everywhere (people
+  in front of the laser, parked cars, an unmapped corner) then cannot hand the belief to a random
+  place that merely fits them less badly than the true one, while after a kidnapping the random
+  hypothesis at the right place fits well and takes over;
 * ``coarse_sensor_model`` and ``min_ess`` -- while the belief is not converged (global localization,
   recovery) a smoothed likelihood (a larger ``sigma_hit``) and tempering to a minimum effective sample
   size keep a sparse particle set from collapsing onto the first well-aligned wrong pose (Pfaff,
@@ -108,9 +110,9 @@ class MCLState:
     n_steps, n_updates, n_resamples, n_injected, n_odom_jumps, n_empty_scans, since_resample : int
         Counters: scans seen, filter updates, resamplings, random particles injected, odometry jumps
         discarded, updates with no usable beam, updates since the last resampling.
-    age : ndarray of int64, shape (N,), or None
-        Updates each particle's lineage has survived since it was injected as a random pose (``None``:
-        no particle was ever injected).
+    provisional : ndarray of bool, shape (N,), or None
+        Particles descending from injected random poses that have not yet been confirmed (see
+        ``inject_confirm``); ``None``: none.
     """
 
     particles: Array
@@ -130,7 +132,7 @@ class MCLState:
     n_odom_jumps: int = 0
     n_empty_scans: int = 0
     since_resample: int = 0
-    age: NDArray[np.int64] | None = None
+    provisional: NDArray[np.bool_] | None = None
 
     def __post_init__(self) -> None:
         p = self.particles
@@ -138,8 +140,10 @@ class MCLState:
             raise ValueError(f"MCLState: particles must have shape (N, 3) with N >= 1, got {p.shape}")
         if self.logw.shape != (p.shape[0],):
             raise ValueError(f"MCLState: logw must have shape ({p.shape[0]},), got {self.logw.shape}")
-        if self.age is not None and self.age.shape != (p.shape[0],):
-            raise ValueError(f"MCLState: age must have shape ({p.shape[0]},), got {self.age.shape}")
+        if self.provisional is not None and self.provisional.shape != (p.shape[0],):
+            raise ValueError(
+                f"MCLState: provisional must have shape ({p.shape[0]},), got {self.provisional.shape}"
+            )
 
     @property
     def n(self) -> int:
@@ -191,6 +195,8 @@ class MCLResult:
         Seconds spent per phase (``motion``, ``weighting``, ``estimate``, ``resampling``, ``total``).
     lines : ndarray of int64, shape (S,)
         Line numbers of the scans in the source file.
+    step_s : ndarray, shape (S,)
+        Wall time of each step [s] (filter updates and odometry-only steps alike).
     """
 
     timestamps: Array
@@ -204,6 +210,7 @@ class MCLResult:
     state: MCLState
     timings: dict
     lines: NDArray[np.int64]
+    step_s: Array = field(default_factory=lambda: np.zeros(0))
 
     def convergence_index(self, hold: int = 1) -> int:
         """First scan index from which the estimate stays converged for ``hold`` updates (-1: never)."""
@@ -287,11 +294,12 @@ class MCL:
         ``f = p_inject`` of random poses, so random particles get the importance weight ``eps / f``
         and the others ``(1 - eps) / (1 - f)``; a random pose then takes over only when it explains
         the scan better by ``log(f / eps)`` nats -- a kidnapping does, a noisy scan does not.
-    inject_confirm : int
-        For this many updates after its injection a random particle (and its copies) may at most tie
-        the best tracked particle in weight: one scan that happens to fit a random place better (a
-        person in front of the laser, a reference-less corner) cannot wipe out the tracked cloud; a
-        kidnapping, whose evidence repeats scan after scan, takes over one update later.  0 disables.
+    inject_confirm : bool
+        Injected random particles and their copies are provisional: together they hold at most a third
+        of the weight until the best of them fits a scan with ``fit >= (1 - inject_threshold) w_slow``
+        (as well as the filter normally does); then they all compete freely.
+        A scan that fits badly everywhere cannot move the belief to a random place that fits it merely
+        less badly; a kidnapping, where a random particle near the true pose fits well, can.
     inject_region : optional
         Where random particles go (see :func:`uniform_free_poses`); default all free space.
     extra_noise : sequence of (fraction, sigma_xy, sigma_theta), optional
@@ -336,7 +344,7 @@ class MCL:
         inject_threshold: float = 0.5,
         inject_reset: bool = False,
         kidnap_prior: float | None = None,
-        inject_confirm: int = 1,
+        inject_confirm: bool = True,
         inject_region=None,
         extra_noise: Iterable[tuple[float, float, float]] | None = None,
         odom_jump: float | None = 3.0,
@@ -417,9 +425,7 @@ class MCL:
         if kidnap_prior is not None and not 0 < kidnap_prior < 1:
             raise ValueError(f"MCL: kidnap_prior must be in (0, 1) or None, got {kidnap_prior}")
         self.kidnap_prior = None if kidnap_prior is None else float(kidnap_prior)
-        if inject_confirm < 0:
-            raise ValueError(f"MCL: inject_confirm must be >= 0, got {inject_confirm}")
-        self.inject_confirm = int(inject_confirm)
+        self.inject_confirm = bool(inject_confirm)
         self.inject_region = inject_region
         self._inject_cells = (
             self.view.free_cells
@@ -660,6 +666,7 @@ class MCL:
         logw = state.logw
         w_slow, w_fast = state.w_slow, state.w_fast
         n_empty = state.n_empty_scans
+        prov = state.provisional if self.inject_confirm else None
         coarse = False
         if nb == 0:
             n_empty += 1
@@ -672,12 +679,19 @@ class MCL:
             if self.min_ess > 0 and (coarse or (self.coarse_weigher is None and not state.converged)):
                 beta = min(beta, _temper(logw, ll, self.min_ess * state.n))
             new_logw = logw + beta * ll
-            if state.age is not None and self.inject_confirm > 0:
-                young = state.age < self.inject_confirm
-                if young.any() and not young.all():
-                    cap = float(new_logw[~young].max())
-                    if math.isfinite(cap):
-                        new_logw = np.where(young, np.minimum(new_logw, cap), new_logw)
+            if prov is not None and prov.any() and not prov.all():
+                best = int(np.flatnonzero(prov)[np.argmax(new_logw[prov])])
+                gate = (1.0 - self.inject_threshold) * w_slow
+                if w_slow > 0 and self.fit(particles[best], scan, beams=(r, a, zmax)) >= gate:
+                    prov = None  # a random hypothesis explains the scan well: confirmed
+                else:
+                    # provisional particles together may hold at most _PROVISIONAL_RATIO times the
+                    # weight of the tracked ones (their relative weights are kept)
+                    lm = _logsumexp(new_logw[~prov])
+                    lp = _logsumexp(new_logw[prov])
+                    excess = lp - lm - math.log(_PROVISIONAL_RATIO)
+                    if math.isfinite(lm) and excess > 0:
+                        new_logw = np.where(prov, new_logw - excess, new_logw)
             if np.isfinite(new_logw).any():  # else every particle is impossible: keep the prediction
                 logw = new_logw
                 if self.alpha_fast > 0:
@@ -707,13 +721,12 @@ class MCL:
         )
         n_res = state.n_resamples
         n_inj = state.n_injected
-        age = None if state.age is None else state.age + 1
         if do_resample:
             particles, injected, parent = self._resample(particles, w, p_inject, rng)
-            if age is not None or injected.any():
-                # ages follow the lineage; injected poses start at 0; "never injected" is a large age
-                parent_age = np.full(state.n, _MATURE, dtype=np.int64) if age is None else age
-                age = np.where(injected, 0, parent_age[np.where(injected, 0, parent)])
+            if self.inject_confirm and (prov is not None or injected.any()):
+                # provisional status follows the lineage; injected poses start provisional
+                inherited = np.zeros(particles.shape[0], dtype=bool) if prov is None else prov[parent]
+                prov = injected | inherited
             n_new_inj = int(injected.sum())
             logw = np.zeros(particles.shape[0])
             if n_new_inj and self.kidnap_prior is not None:
@@ -749,7 +762,7 @@ class MCL:
             n_odom_jumps=n_jumps,
             n_empty_scans=n_empty,
             since_resample=since,
-            age=age,
+            provisional=prov if prov is not None and prov.any() else None,
         )
         est = replace(
             est,
@@ -898,7 +911,7 @@ class MCL:
                 if initial_pose is None
                 else self.init_pose(initial_pose, initial_cov, rng)
             )
-        ts, poses, covs, conv, upd, npart, wdom, pinj, lines = ([] for _ in range(9))
+        ts, poses, covs, conv, upd, npart, wdom, pinj, lines, step_s = ([] for _ in range(10))
         timings = {"motion": 0.0, "weighting": 0.0, "estimate": 0.0, "resampling": 0.0, "total": 0.0}
         interrupted = False
         i = 0
@@ -907,7 +920,9 @@ class MCL:
                 if not isinstance(rec, LaserScan):
                     continue
                 op = rec.odom_pose if odom == "odom" else rec.laser_pose
+                t_step = time.perf_counter()
                 state, est = self.step(state, rec, op, rng)
+                step_s.append(time.perf_counter() - t_step)
                 for key, v in est.extra.get("timings", {}).items():
                     timings[key] = timings.get(key, 0.0) + v
                 ts.append(rec.timestamp)
@@ -940,11 +955,12 @@ class MCL:
             state=state,
             timings=timings,
             lines=np.asarray(lines, dtype=np.int64),
+            step_s=np.asarray(step_s, dtype=np.float64),
         )
 
 
-#: Age of particles whose lineage was never injected.
-_MATURE = 1 << 40
+#: Weight of all provisional particles together relative to the others, at most (1/3 of the total).
+_PROVISIONAL_RATIO = 0.5
 
 
 def _ess_of(logw: Array) -> float:

@@ -1,4 +1,4 @@
-"""Measurement and motion back ends of :class:`pfslam.localization.MCL`.
+"""Measurement back ends of :class:`pfslam.localization.MCL` (likelihood field, beam model, any model).
 
 MCL is generic over its sensor model: any object with ``log_likelihood(grid, poses (N, 3), z (B,),
 angles (B,)) -> (N,)`` (poses of the laser in the map frame) can be used.  For the two standard laser
@@ -169,6 +169,8 @@ class FieldWeigher:
         self.view = view
         self.params = params
         self._tables: dict[float, tuple[NDArray[np.float32], float]] = {}
+        if params.max_range is not None:
+            self.table(float(params.max_range))  # build now, not inside the first update
 
     def table(self, max_range: float) -> tuple[NDArray[np.float32], float]:
         """Per-cell log-likelihood table ``(H, W)`` float32 and the off-map value for ``z_max``."""

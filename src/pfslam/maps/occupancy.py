@@ -34,7 +34,7 @@ from numba import njit
 from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage, special
 
-from .raycast import _build_index, _free_u8, cast_rays
+from .raycast import RECT_ASPECT, _build_rect_index, _free_u8, cast_rays
 
 __all__ = ["GROW_CHUNK", "MAP_L_FREE", "MAP_L_OCC", "MAX_CELLS", "OccupancyGrid"]
 
@@ -85,6 +85,23 @@ def _check_origin(origin: ArrayLike) -> NDArray[np.float64]:
     return org
 
 
+def _insert_params(max_range, max_insert_range, l_occ, l_free, l_min, l_max) -> tuple[float, ...]:
+    """Checked ``(max_range, clear_len, l_occ, l_free, l_min, l_max)`` of a scan insertion."""
+    rmax = _check_positive(max_range, "max_range")
+    if max_insert_range is None:
+        clear = rmax
+    else:
+        cap = float(max_insert_range)
+        if not cap >= 0.0:
+            raise ValueError(f"max_insert_range: expected a non-negative number, got {max_insert_range!r}")
+        clear = min(rmax, cap)
+    lmin = _check_finite(l_min, "l_min")
+    lmax = _check_finite(l_max, "l_max")
+    if not lmin < lmax:
+        raise ValueError(f"l_min ({l_min!r}) must be smaller than l_max ({l_max!r})")
+    return rmax, clear, _check_finite(l_occ, "l_occ"), _check_finite(l_free, "l_free"), lmin, lmax
+
+
 # ---------------------------------------------------------------------------------------------
 # Kernels
 # ---------------------------------------------------------------------------------------------
@@ -95,96 +112,86 @@ def _inv(d):  # pragma: no cover - compiled
     return 1.0 / d if d != 0.0 else _INF
 
 
-@njit(cache=True, error_model="numpy")
-def _trace(lo, stamp, sid, gx, gy, dx, dy, L, exclude_last, delta, l_min, l_max):  # pragma: no cover
-    """Update the cells the segment ``g + t d, 0 <= t < L`` passes through (clipped to the grid).
+@njit(inline="always")
+def _walk_start(W, H, gx, gy, dx, dy, L):  # pragma: no cover - compiled
+    """Start of the walk along ``g + t d, 0 <= t < L`` (clipped to the grid).
 
-    The cell containing the end point is left out when ``exclude_last``.
+    Returns ``(ok, ix, iy, tmx, tmy, tdx, tdy, sx, sy)``: ``ok`` is False when the segment is empty
+    or misses the grid; ``(ix, iy)`` is the first cell, ``tmx``/``tmy`` the ray parameters of its
+    exit faces (Amanatides-Woo's tMaxX/tMaxY), ``tdx``/``tdy`` their increments per cell and
+    ``sx``/``sy`` the step directions.
     """
-    H, W = lo.shape
-    if not L > 0.0:
-        return
     idx = _inv(dx)
     idy = _inv(dy)
     px = dx >= 0.0
     py = dy >= 0.0
-    # slab intersection with [0, W] x [0, H]
-    if dx > 0.0:
-        ax = (0.0 - gx) * idx
-        bx = (W - gx) * idx
-    elif dx < 0.0:
-        ax = (W - gx) * idx
-        bx = (0.0 - gx) * idx
-    elif 0.0 <= gx < W:
-        ax = -_INF
-        bx = _INF
-    else:
-        return
-    if dy > 0.0:
-        ay = (0.0 - gy) * idy
-        by = (H - gy) * idy
-    elif dy < 0.0:
-        ay = (H - gy) * idy
-        by = (0.0 - gy) * idy
-    elif 0.0 <= gy < H:
-        ay = -_INF
-        by = _INF
-    else:
-        return
-    if 0.0 <= gx < W and 0.0 <= gy < H:
-        ix = int(gx)
-        iy = int(gy)
-    else:
-        t0 = max(0.0, ax, ay)
-        if t0 >= min(bx, by) or t0 >= L:
-            return
-        if ax >= ay:
-            ix = 0 if px else W - 1
-            iy = min(max(int(math.floor(gy + t0 * dy)), 0), H - 1)
+    ok = L > 0.0
+    ix = 0
+    iy = 0
+    if ok:
+        if 0.0 <= gx < W and 0.0 <= gy < H:
+            ix = int(gx)
+            iy = int(gy)
         else:
-            iy = 0 if py else H - 1
-            ix = min(max(int(math.floor(gx + t0 * dx)), 0), W - 1)
-    sx = 1 if px else -1
-    sy = 1 if py else -1
-    tdx = abs(idx)
-    tdy = abs(idy)
+            # slab intersection with [0, W] x [0, H]
+            ax = bx = ay = by = 0.0
+            if dx > 0.0:
+                ax = (0.0 - gx) * idx
+                bx = (W - gx) * idx
+            elif dx < 0.0:
+                ax = (W - gx) * idx
+                bx = (0.0 - gx) * idx
+            elif 0.0 <= gx < W:
+                ax = -_INF
+                bx = _INF
+            else:
+                ok = False
+            if dy > 0.0:
+                ay = (0.0 - gy) * idy
+                by = (H - gy) * idy
+            elif dy < 0.0:
+                ay = (H - gy) * idy
+                by = (0.0 - gy) * idy
+            elif 0.0 <= gy < H:
+                ay = -_INF
+                by = _INF
+            else:
+                ok = False
+            if ok:
+                t0 = max(0.0, ax, ay)
+                if t0 >= min(bx, by) or t0 >= L:
+                    ok = False
+                elif ax >= ay:
+                    ix = 0 if px else W - 1
+                    iy = min(max(int(math.floor(gy + t0 * dy)), 0), H - 1)
+                else:
+                    iy = 0 if py else H - 1
+                    ix = min(max(int(math.floor(gx + t0 * dx)), 0), W - 1)
     tmx = ((ix + 1 if px else ix) - gx) * idx
     tmy = ((iy + 1 if py else iy) - gy) * idy
-    while True:
-        tn = tmx if tmx < tmy else tmy
-        last = tn >= L
-        if not (last and exclude_last) and stamp[iy, ix] != sid:
-            # (written out: an inlined helper taking the arrays costs reference counting per cell)
-            stamp[iy, ix] = sid
-            v = lo[iy, ix] + delta
-            lo[iy, ix] = l_min if v < l_min else (l_max if v > l_max else v)
-        if last:
-            return
-        if tmx < tmy:
-            ix += sx
-            tmx += tdx
-            if ix < 0 or ix >= W:
-                return
-        else:
-            iy += sy
-            tmy += tdy
-            if iy < 0 or iy >= H:
-                return
+    return ok, ix, iy, tmx, tmy, abs(idx), abs(idy), (1 if px else -1), (1 if py else -1)
 
 
 @njit(cache=True, error_model="numpy")
-def _insert_kernel(lo, stamp, sid0, ox, oy, res, poses, ranges, ca, sa, max_range, clear_len,
+def _insert_kernel(lo2, stamp, sid0, ox, oy, res, poses, ranges, ca, sa, max_range, clear_len,
                    l_occ, l_free, l_min, l_max, check_extent, extent):  # pragma: no cover - compiled
-    """Insert scans ``s = 0..S-1`` (scan ``s`` uses stamp ``sid0 + s``).
+    """Insert scans ``s = 0..S-1`` into ``lo2`` (H, W) float32, C-contiguous.
 
-    With ``check_extent``, first computes the cell bounding box ``extent = (ix0, iy0, ix1, iy1)``
-    of all laser positions and beam end points and returns 1 without touching the grid if it is
-    not inside the grid.  Returns 0 after inserting.
+    ``stamp`` (uint8, at least ``H * W`` entries, all ``<= sid0``) marks the cells already updated
+    by the scan in progress: scan ``s`` uses the id ``sid0 + s + 1``, wrapping round to 1 (with the
+    whole buffer zeroed) after 255.  With ``check_extent``, first computes the cell bounding box
+    ``extent = (ix0, iy0, ix1, iy1)`` of all laser positions and beam end points and returns -1
+    without touching the grid if it is not inside the grid.  Returns the last id used.
+
+    The walk along a beam is Amanatides-Woo's, written without data-dependent branches (the
+    choice of axis is a select), so that the processor runs ahead along the beam and overlaps its
+    cache misses; each cell is visited exactly as by the step-by-step loop of the reference.
     """
-    H, W = lo.shape
+    H, W = lo2.shape
     S = poses.shape[0]
     B = ca.shape[0]
     inv = 1.0 / res
+    lo = lo2.reshape(-1)
     if check_extent:
         x0 = 1 << 62
         y0 = 1 << 62
@@ -222,9 +229,15 @@ def _insert_kernel(lo, stamp, sid0, ox, oy, res, poses, ranges, ca, sa, max_rang
         extent[2] = x1
         extent[3] = y1
         if x0 < 0 or y0 < 0 or x1 >= W or y1 >= H:
-            return 1
+            return -1
+    uw = np.uint64(W)
+    uh = np.uint64(H)
+    sid = sid0
     for s in range(S):
-        sid = sid0 + s
+        sid += 1
+        if sid > 255:
+            stamp[:] = 0
+            sid = 1
         gx = (poses[s, 0] - ox) * inv
         gy = (poses[s, 1] - oy) * inv
         ct = math.cos(poses[s, 2])
@@ -239,22 +252,47 @@ def _insert_kernel(lo, stamp, sid0, ox, oy, res, poses, ranges, ca, sa, max_rang
                 ex = gx + L * dx
                 ey = gy + L * dy
                 if 0.0 <= ex < W and 0.0 <= ey < H:
-                    iy = int(ey)
-                    ix = int(ex)
-                    if stamp[iy, ix] != sid:
-                        stamp[iy, ix] = sid
-                        v = lo[iy, ix] + l_occ
-                        lo[iy, ix] = l_min if v < l_min else (l_max if v > l_max else v)
+                    c = int(ey) * W + int(ex)
+                    if stamp[c] != sid:
+                        stamp[c] = sid
+                        v = lo[c] + l_occ
+                        lo[c] = l_min if v < l_min else (l_max if v > l_max else v)
+        # then the cells before the end points (max-range readings: up to clear_len, all of them)
         for b in range(B):
             r = ranges[s, b]
+            if 0.0 <= r < max_range:
+                L = r * inv  # r == 0: nothing to clear (L > 0 fails below)
+                excl = True
+            elif clear_len > 0.0:
+                L = clear_len * inv
+                excl = False
+            else:
+                continue
             dx = ct * ca[b] - st * sa[b]
             dy = st * ca[b] + ct * sa[b]
-            if 0.0 <= r < max_range:
-                if r > 0.0:
-                    _trace(lo, stamp, sid, gx, gy, dx, dy, r * inv, True, l_free, l_min, l_max)
-            elif clear_len > 0.0:
-                _trace(lo, stamp, sid, gx, gy, dx, dy, clear_len * inv, False, l_free, l_min, l_max)
-    return 0
+            alive, ix, iy, tmx, tmy, tdx, tdy, sx, sy = _walk_start(W, H, gx, gy, dx, dy, L)
+            c = iy * W + ix
+            sw = sy * W
+            # (written out: an inlined helper taking the arrays costs reference counting per cell)
+            while alive:
+                last = (tmx if tmx < tmy else tmy) >= L
+                upd = not (last and excl)
+                old_id = stamp[c]
+                fresh = upd and old_id != sid
+                stamp[c] = sid if upd else old_id
+                w = lo[c]
+                v = w + l_free
+                v = l_min if v < l_min else v
+                v = l_max if v > l_max else v
+                lo[c] = v if fresh else w
+                xs = tmx < tmy
+                ix = ix + sx if xs else ix
+                iy = iy if xs else iy + sy
+                tmx = tmx + tdx if xs else tmx
+                tmy = tmy if xs else tmy + tdy
+                c += sx if xs else sw
+                alive = (not last) & (np.uint64(ix) < uw) & (np.uint64(iy) < uh)
+    return sid
 
 
 # ---------------------------------------------------------------------------------------------
@@ -292,8 +330,10 @@ class OccupancyGrid:
         self.resolution = _check_positive(resolution, "resolution")
         self.origin = _check_origin(origin)
         self._cache: dict = {}
-        self._stamp: NDArray[np.int32] | None = None
+        self._stamp: NDArray[np.uint8] | None = None
         self._sid = 0
+        self._trig: tuple = (None, None, None)  # beam angles (bytes), their cos and sin
+        self._params: tuple = (None, None)  # insertion parameters as given, and checked
 
     # -- construction -----------------------------------------------------------------------
 
@@ -525,8 +565,9 @@ class OccupancyGrid:
     ) -> NDArray[np.float64]:
         """Expected ranges in this map: :func:`pfslam.maps.cast_rays` on ``occupied_mask(thresh)``.
 
-        The occupancy mask and the free-space index of the ray caster are built on the first call
-        (a few milliseconds for a 800 x 600 grid) and cached until the grid changes.
+        The occupancy mask and the free-rectangle index of the ray caster
+        (:func:`pfslam.maps.raycast.free_rectangle_index`) are built on the first call (about 20 ms for an
+        800 x 600 grid) and cached until the grid changes.
 
         Parameters
         ----------
@@ -546,7 +587,7 @@ class OccupancyGrid:
         key = ("index", float(thresh))
         index = self._cache.get(key)
         if index is None:
-            index = _build_index(_free_u8(occ))
+            index = _build_rect_index(_free_u8(occ), RECT_ASPECT)
             index.flags.writeable = False
             self._cache[key] = index
         return cast_rays(occ, self.origin, self.resolution, poses, angles, max_range, index=index)
@@ -638,49 +679,57 @@ class OccupancyGrid:
         A = np.asarray(angles, dtype=np.float64)
         if A.ndim != 1 or A.shape[0] != r.shape[1]:
             raise ValueError(f"angles: expected shape ({r.shape[1]},) like the ranges, got {A.shape}")
-        if not (np.all(np.isfinite(P)) and np.all(np.isfinite(A))):
+        ca, sa = self._beam_directions(A)
+        if not np.isfinite(P).all():
             raise ValueError("poses/angles: contain NaN or infinite values")
-        rmax = _check_positive(max_range, "max_range")
-        if max_insert_range is None:
-            clear = rmax
-        else:
-            cap = float(max_insert_range)
-            if not cap >= 0.0:
-                raise ValueError(
-                    f"max_insert_range: expected a non-negative number, got {max_insert_range!r}"
-                )
-            clear = min(rmax, cap)
-        lmin = _check_finite(l_min, "l_min")
-        lmax = _check_finite(l_max, "l_max")
-        if not lmin < lmax:
-            raise ValueError(f"l_min ({l_min!r}) must be smaller than l_max ({l_max!r})")
-        locc = _check_finite(l_occ, "l_occ")
-        lfree = _check_finite(l_free, "l_free")
+        key = (float(max_range), None if max_insert_range is None else float(max_insert_range), float(l_occ),
+               float(l_free), float(l_min), float(l_max))
+        if key != self._params[0]:  # (NaN never compares equal: such a key is checked, and refused)
+            self._params = (key, _insert_params(*key))
+        rmax, clear, locc, lfree, lmin, lmax = self._params[1]
         lo = self.log_odds
         if lo.dtype != np.float32 or not lo.flags.c_contiguous:  # replaced by the user
             lo = self.log_odds = np.ascontiguousarray(lo, dtype=np.float32)
-        if self._stamp is None or self._stamp.shape != lo.shape:
-            self._stamp = np.zeros(lo.shape, np.int32)
-            self._sid = 0
-        S = P.shape[0]
-        if self._sid + S + 1 >= 2**31 - 1:
-            self._stamp.fill(0)
-            self._sid = 0
-        ca = np.cos(A)
-        sa = np.sin(A)
-        P = np.ascontiguousarray(P)
-        r = np.ascontiguousarray(r)
-        extent = np.zeros(4, np.int64)
+        stamp = self._stamp_buffer(lo.size)
+        if not P.flags.c_contiguous:
+            P = np.ascontiguousarray(P)
+        if not r.flags.c_contiguous:
+            r = np.ascontiguousarray(r)
+        extent = np.empty(4, np.int64)
         res = self.resolution
         self._cache.clear()
-        status = _insert_kernel(lo, self._stamp, self._sid + 1, float(self.origin[0]), float(self.origin[1]),
-                                res, P, r, ca, sa, rmax, clear, locc, lfree, lmin, lmax, bool(grow), extent)
-        if status == 1:
+        sid = _insert_kernel(lo, stamp, self._sid, float(self.origin[0]), float(self.origin[1]), res, P, r,
+                             ca, sa, rmax, clear, locc, lfree, lmin, lmax, bool(grow), extent)
+        if sid < 0:
             self._grow(*(int(e) for e in extent))
-            status = _insert_kernel(self.log_odds, self._stamp, self._sid + 1, float(self.origin[0]),
-                                    float(self.origin[1]), res, P, r, ca, sa, rmax, clear, locc, lfree,
-                                    lmin, lmax, False, extent)
-        self._sid += S
+            stamp = self._stamp_buffer(self.log_odds.size)
+            ox, oy = float(self.origin[0]), float(self.origin[1])
+            sid = _insert_kernel(self.log_odds, stamp, self._sid, ox, oy, res, P, r, ca, sa, rmax, clear,
+                                 locc, lfree, lmin, lmax, False, extent)
+        self._sid = sid
+
+    def _beam_directions(self, A: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``cos``/``sin`` of the beam angles, kept for the next scan with the same angles."""
+        key = A.tobytes()
+        if key != self._trig[0]:
+            if not np.isfinite(A).all():
+                raise ValueError("poses/angles: contain NaN or infinite values")
+            self._trig = (key, np.cos(A), np.sin(A))
+        return self._trig[1], self._trig[2]
+
+    def _stamp_buffer(self, n: int) -> NDArray[np.uint8]:
+        """The scratch marks of :func:`_insert_kernel`, at least ``n`` entries, all ``<= self._sid``.
+
+        Entries left over from earlier scans (or from before the grid grew) are all smaller than
+        the ids of the scans to come, so the buffer survives growth; it is reallocated only when
+        too small, with room to spare for the next few growth steps.
+        """
+        st = self._stamp
+        if st is None or st.size < n:
+            cap = n if st is None else max(n, st.size + st.size // 2)
+            st = self._stamp = np.zeros(cap, np.uint8)
+            self._sid = 0
+        return st
 
     def _grow(self, ix0: int, iy0: int, ix1: int, iy1: int) -> None:
         """Enlarge the grid so that cells ``[ix0, ix1] x [iy0, iy1]`` (current indices) exist."""
@@ -696,12 +745,16 @@ class OccupancyGrid:
             raise ValueError(f"insert_scan: the scan reaches cells {ix0}..{ix1} x {iy0}..{iy1}; growing the "
                              f"{H} x {W} grid to cover them would exceed {MAX_CELLS} cells (check the poses "
                              f"and max_range / max_insert_range)")
-        lo = np.zeros((H + bottom + top, W + left + right), np.float32)
-        lo[bottom:bottom + H, left:left + W] = self.log_odds
+        # each cell written once: the old cells copied, only the new margins zeroed
+        lo = np.empty((H + bottom + top, W + left + right), np.float32)
+        lo[:bottom] = 0.0
+        lo[bottom + H:] = 0.0
+        mid = lo[bottom:bottom + H]
+        mid[:, :left] = 0.0
+        mid[:, left + W:] = 0.0
+        mid[:, left:left + W] = self.log_odds
         self.log_odds = lo
         self.origin = self.origin - np.array([left, bottom], dtype=np.float64) * self.resolution
-        self._stamp = np.zeros(lo.shape, np.int32)
-        self._sid = 0
         self._cache.clear()
 
     def __repr__(self) -> str:

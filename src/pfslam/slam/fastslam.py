@@ -17,11 +17,14 @@
   built from the ones before it (the chain rule over the observations of the step).  The pose is
   drawn once from the final ``N(mu_x, Sigma_x)``; the landmark EKFs are then updated at it.
 * **Data association** per particle (Thrun et al. Table 13.2, Montemerlo et al. 2003 sec. 4): the
-  maximum-likelihood landmark, or a new one when no landmark is more likely than the new-landmark
-  density ``p0``; each landmark takes at most one observation per scan.  ``p0`` is set per
-  observation as the density of a match at the chi-square quantile ``new_landmark`` under the
-  observation noise alone.  With known association the same ``p0`` makes the weight robust: an
-  observation less likely than ``p0`` counts as clutter (weight ``p0``, no update).
+  maximum-likelihood landmark among those within the Mahalanobis gate ``new_landmark`` (a
+  chi-square quantile, with the particle's own innovation covariance), or a new landmark when none
+  is; each landmark takes at most one observation per scan.  A new landmark weighs ``p0``, the
+  density of a match at that gate under the observation noise alone.  With known association an
+  observation beyond the ``outlier`` gate counts as clutter (no update) and weighs the density at
+  the gate, so rejecting it never pays (a bounded, Huber-like penalty).  Deciding by Mahalanobis
+  distance rather than by comparing densities with ``p0`` keeps a particle whose pose has become
+  uncertain (after a stretch without landmarks) from declaring every sighting clutter.
 * **Existence counters** (Thrun et al. sec. 13.8.5, Table 13.3): ``+1`` when a landmark is observed,
   ``-1`` when it lies in the sensor's range and field of view and is not; below 0 it is removed.
 * **Resampling** only when the effective sample size falls below ``resample_threshold * N``
@@ -81,11 +84,12 @@ class FastSLAMConfig:
     unknown_association : bool
         Ignore the observations' ids; associate per particle by maximum likelihood.
     new_landmark : float
-        Chi-square quantile that sets the new-landmark (and clutter) density ``p0`` (module docstring).
+        Unknown association: chi-square quantile of the gate beyond which a measurement starts a
+        landmark; it also sets the new-landmark density ``p0`` (module docstring).
     robust : bool
-        Known association: treat observations less likely than ``p0`` as clutter.
-    gate : float
-        Chi-square quantile beyond which a landmark is not even scored for a measurement.
+        Known association: treat observations beyond the ``outlier`` gate as clutter.
+    outlier : float
+        Chi-square quantile of that gate.
     prune : bool or None
         Existence counters; default: on with unknown association, off with known.
     resample_threshold : float
@@ -103,7 +107,7 @@ class FastSLAMConfig:
     unknown_association: bool = False
     new_landmark: float = 0.999
     robust: bool = True
-    gate: float = 0.99999
+    outlier: float = 0.9999
     prune: bool | None = None
     resample_threshold: float = 0.5
     resampler: str = "systematic"
@@ -115,7 +119,7 @@ class FastSLAMConfig:
             raise ValueError(f"FastSLAMConfig: version must be 1 or 2, got {self.version!r}")
         if int(self.n_particles) < 1:
             raise ValueError(f"FastSLAMConfig: n_particles must be >= 1, got {self.n_particles}")
-        for name in ("new_landmark", "gate"):
+        for name in ("new_landmark", "outlier"):
             v = getattr(self, name)
             if not 0.0 < v < 1.0:
                 raise ValueError(f"FastSLAMConfig: {name} must be in (0, 1), got {v}")
@@ -611,8 +615,11 @@ def _step_kernel(  # pragma: no cover - compiled
                 Cm[:, :] = pc[blk, o]
                 res = _score(px, py, pt, Sx, pm[blk, o, 0], pm[blk, o, 1], Cm, zr, zb, R[k], version)
                 best = res[10]
-                if robust and best < logp0[k]:
+                if not np.isfinite(best):
                     lw += logp0[k]
+                    continue
+                if robust and res[9] > gate_d2:
+                    lw += best + 0.5 * (res[9] - gate_d2)  # the density at the gate
                     continue
             else:
                 nb_used = (n_slots[i] + B - 1) // B
@@ -637,7 +644,7 @@ def _step_kernel(  # pragma: no cover - compiled
                         if res[9] < gate_d2 and res[10] > best:
                             best = res[10]
                             j = jj
-                if j < 0 or best < logp0[k]:
+                if j < 0:
                     kind[k] = 2
                     used[k] = -1
                     lw += logp0[k]
@@ -819,7 +826,7 @@ class FastSLAM:
         self.config = FastSLAMConfig(**{**asdict(base), **overrides})
         self._resample = get_resampler(self.config.resampler)
         self._d2_new = chi2_gate(self.config.new_landmark, 2)
-        self._d2_gate = chi2_gate(self.config.gate, 2)
+        self._d2_outlier = chi2_gate(self.config.outlier, 2)
 
     def initial_state(self, pose: ArrayLike = (0.0, 0.0, 0.0), *, capacity: int = 64) -> FastSLAMState:
         """``N`` particles at ``pose (3,)`` with empty maps."""
@@ -946,7 +953,7 @@ class FastSLAM:
             slots,
             bool(cfg.unknown_association),
             bool(cfg.robust),
-            self._d2_gate,
+            self._d2_new if cfg.unknown_association else self._d2_outlier,
             bool(cfg.pruning),
             float(max_range),
             0.5 * float(fov),

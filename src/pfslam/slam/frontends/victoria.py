@@ -261,7 +261,7 @@ def victoria_log(
     vp = read_victoria_park(Path(os.fspath(source)))
     veh = vp.vehicle
     if laser_offset is None:
-        lx, ly = veh.L + veh.a, veh.b
+        lx, ly = float(veh.laser_offset[0]), float(veh.laser_offset[1])
     else:
         lx, ly = float(laser_offset[0]), float(laser_offset[1])
     scans = vp.laser.ranges

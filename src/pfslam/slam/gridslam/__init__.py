@@ -8,7 +8,7 @@ filters", IEEE T-RO 23(1), 2007.
 * :mod:`.tiles` -- :class:`TileMaps`, the particles' maps as shared copy-on-write tiles.
 """
 
-from .gridslam import GridSLAM, GridSLAMParams, GridSLAMResult, PreparedScan, motion_std, prepare_scan
+from .gridslam import GridSLAM, GridSLAMParams, GridSLAMResult, PreparedScan, motion_std, prepare_scan, warmup
 from .scanmatch import (
     gaussian_from_samples,
     hermite_nodes,
@@ -35,4 +35,5 @@ __all__ = [
     "hermite_nodes",
     "scan_log_likelihood",
     "scan_normals",
+    "warmup",
 ]

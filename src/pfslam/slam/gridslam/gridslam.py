@@ -64,7 +64,18 @@ from .tiles import TileMaps
 
 Array = NDArray[np.float64]
 
-__all__ = ["GridSLAM", "GridSLAMParams", "GridSLAMResult", "motion_std", "prepare_scan", "PreparedScan"]
+__all__ = [
+    "GridSLAM",
+    "GridSLAMParams",
+    "GridSLAMResult",
+    "PreparedScan",
+    "motion_std",
+    "prepare_scan",
+    "warmup",
+]
+
+
+_PROPOSALS = {"odometry": 0, "improved": 1}
 
 
 @dataclass(frozen=True)
@@ -105,9 +116,9 @@ class GridSLAMParams:
         match still fails searches the rotations itself.  The motion prior stays centred on the
         prediction: only the starting point of the maximisation changes, not the proposal.
     iterations : int
-        Levenberg-Marquardt iterations per kernel width at most (5).
+        Levenberg-Marquardt iterations per kernel width at most (4; GMapping: 5 step halvings).
     levels : int
-        Kernel widths of the matcher: ``2**(levels-1) * sigma`` down to ``sigma`` (3).
+        Kernel widths of the matcher: ``2**(levels-1) * sigma`` down to ``sigma`` (2).
     lsigma : float
         Kernel width of the likelihood used by the proposal and the weights, metres (0.075).
     ogain : float
@@ -164,8 +175,8 @@ class GridSLAMParams:
     lstep: float = 0.05
     astep: float = 0.05
     searchAngle: float = 0.25
-    iterations: int = 5
-    levels: int = 3
+    iterations: int = 4
+    levels: int = 2
     lsigma: float = 0.075
     ogain: float = 3.0
     pgain: float = 1.0
@@ -177,6 +188,7 @@ class GridSLAMParams:
     occ_thresh: float = 0.25
     proposal: str = "improved"
     proposal_rule: str = "cubature"
+    proposal_scale: float = 1.0
     resampler: str = "systematic"
     best: str = "cumulative"
     refine_between: bool = False
@@ -203,9 +215,7 @@ class GridSLAMParams:
             nonneg(n)
         for n in ("delta", "sigma", "lsigma", "ogain", "pgain", "maxUrange", "lstep", "astep"):
             positive(n)
-        for n in ("searchAngle",):
-            nonneg(n)
-            positive(n)
+        nonneg("searchAngle")
         integer("kernelSize", 1, 16)
         integer("iterations", 1, 1000)
         integer("levels", 1, 8)
@@ -223,8 +233,8 @@ class GridSLAMParams:
             raise ValueError(f"GridSLAMParams.outlier: expected (0, 1), got {self.outlier!r}")
         if not 0.0 < self.occ_thresh <= 1.0:
             raise ValueError(f"GridSLAMParams.occ_thresh: expected (0, 1], got {self.occ_thresh!r}")
-        if self.proposal not in ("improved", "odometry"):
-            raise ValueError(f"GridSLAMParams.proposal: expected 'improved' or 'odometry', got {self.proposal!r}")
+        if self.proposal not in _PROPOSALS:
+            raise ValueError(f"GridSLAMParams.proposal: expected one of {sorted(_PROPOSALS)}, got {self.proposal!r}")
         if self.proposal_rule not in ("cubature", "hermite"):
             raise ValueError(
                 f"GridSLAMParams.proposal_rule: expected 'cubature' or 'hermite', got {self.proposal_rule!r}"
@@ -563,9 +573,9 @@ class GridSLAM:
         t1 = time.perf_counter()
         _propose_many(
             m.table, m.tx0, m.ty0, m.bits, m.inv_res, m.resolution, m.cells, prep.points, prep.normals, pred,
-            std, z, p.proposal == "improved", self._sigmas, p.lsigma, self._ell_t, self._w_t,
+            std, z, _PROPOSALS[p.proposal], self._sigmas, p.lsigma, self._ell_t, self._w_t,
             math.log(p.outlier), 1.0 / p.pgain, 1.0 / p.ogain, p.iterations, min_in, n_rot, 0.5 * p.astep, guide, n_rot,
-            1, 2.0 * p.lstep, self._gh_u, self._gh_logw, new, inc, self._info,
+            1, 2.0 * p.lstep, self._gh_u, self._gh_logw, p.proposal_scale, new, inc, self._info,
         )  # fmt: skip
         t2 = time.perf_counter()
         self.timings["scan_matching"] += t2 - t1
@@ -710,3 +720,28 @@ class GridSLAM:
             particle = self.best_particle()
         prob, origin = self.maps.probability(particle)
         return prob, origin, self.maps.resolution
+
+
+def warmup(params: GridSLAMParams | None = None) -> float:
+    """Compile (or load from numba's cache) every kernel a run uses, on a tiny synthetic run.
+
+    Returns the seconds it took, so that timings of real runs can leave compilation out.
+    """
+    t0 = time.perf_counter()
+    p = (GridSLAMParams() if params is None else params).replace(particles=2, refine_between=True)
+    angles = np.linspace(-math.pi / 2, math.pi / 2, 91)
+    c, s = np.cos(angles), np.sin(angles)
+    big = np.full_like(s, np.inf)
+    scans = []
+    for k in range(4):
+        x = 0.6 * k  # a corridor 2 m wide (walls at y = +-1) ending in a wall at x = 6
+        left = np.divide(1.0, s, out=big.copy(), where=s > 1e-9)
+        right = np.divide(-1.0, s, out=big.copy(), where=s < -1e-9)
+        end = np.divide(6.0 - x, c, out=big.copy(), where=c > 1e-9)
+        rr = np.minimum(np.minimum(left, right), np.minimum(end, 20.0))
+        pose = np.array([x, 0.0, 0.0])
+        scans.append(LaserScan(float(k), rr, angles, 20.0, pose.copy(), pose.copy()))
+    for prop in ("improved", "odometry"):
+        slam = GridSLAM(p.replace(proposal=prop, linearUpdate=0.5, resampleThreshold=1.0))
+        slam.run(scans, np.random.default_rng(0))
+    return time.perf_counter() - t0

@@ -71,7 +71,9 @@ INFO_INLIERS, INFO_ITERS, INFO_FAILED, INFO_LOGLIK = 0, 1, 2, 3
 # ------------------------------------------------------------------------------------------------
 
 
-def scan_normals(points: ArrayLike, *, window: int = 2, max_gap: float = 0.3, max_ratio: float = 0.1) -> Array:
+def scan_normals(
+    points: ArrayLike, *, window: int = 2, max_gap: float = 0.3, max_ratio: float = 0.1, max_resid: float = 0.025
+) -> Array:
     """Surface normals of the end points of one scan, from a line fitted to their neighbours.
 
     Parameters
@@ -85,7 +87,10 @@ def scan_normals(points: ArrayLike, *, window: int = 2, max_gap: float = 0.3, ma
         surface.
     max_ratio : float
         The fit is a line when the smaller eigenvalue of the points' scatter is below ``max_ratio``
-        times the larger.
+        times the larger ...
+    max_resid : float
+        ... and the points' RMS distance to the line (the square root of the smaller eigenvalue) is
+        below ``max_resid`` metres.
 
     Returns
     -------
@@ -97,11 +102,12 @@ def scan_normals(points: ArrayLike, *, window: int = 2, max_gap: float = 0.3, ma
         raise ValueError(f"points: expected shape (M, 2), got {pts.shape}")
     if window < 1:
         raise ValueError(f"window: expected >= 1, got {window}")
-    return _normals_kernel(np.ascontiguousarray(pts), int(window), float(max_gap), float(max_ratio))
+    return _normals_kernel(np.ascontiguousarray(pts), int(window), float(max_gap), float(max_ratio),
+                           float(max_resid) ** 2)  # fmt: skip
 
 
 @njit(cache=True, error_model="numpy")
-def _normals_kernel(pts, window, max_gap, max_ratio):  # pragma: no cover - compiled
+def _normals_kernel(pts, window, max_gap, max_ratio, max_var):  # pragma: no cover - compiled
     M = pts.shape[0]
     out = np.zeros((M, 2))
     for i in range(M):
@@ -142,7 +148,7 @@ def _normals_kernel(pts, window, max_gap, max_ratio):  # pragma: no cover - comp
         disc = math.sqrt(max(0.25 * tr * tr - det, 0.0))
         l1 = 0.5 * tr + disc
         l2 = 0.5 * tr - disc
-        if l1 <= 0.0 or l2 > max_ratio * l1:
+        if l1 <= 0.0 or l2 > max_ratio * l1 or l2 > max_var * n:
             continue
         # normal = eigenvector of the small eigenvalue l2
         if abs(sxy) > 1e-12:
@@ -685,11 +691,11 @@ def _sample_gaussian(mean, cov, z, floor, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True, error_model="numpy")
-def _propose_many(table, tx0, ty0, bits, inv_res, res, cells, pts, nrm, pred, prior_std, z, improved, sigmas,
+def _propose_many(table, tx0, ty0, bits, inv_res, res, cells, pts, nrm, pred, prior_std, z, kind, sigmas,
                   lsigma, ell_t, w_t, log_a, gain, wgain, max_iter, min_inliers, n_rot, rot_step, guide, n_rot_guide,
-                  n_xy_guide, xy_step_guide, gh_u, gh_logw, out_pose, out_logw,
+                  n_xy_guide, xy_step_guide, gh_u, gh_logw, z_scale, out_pose, out_logw,
                   out_info):  # pragma: no cover - compiled
-    """Draw each particle's new pose from the improved (or the odometry) proposal.
+    """Draw each particle's new pose from the improved (``kind`` 1) or the odometry (0) proposal.
 
     ``pred (N, 3)`` odometry predictions, ``prior_std (3,)`` motion noise in the frame of the prediction,
     ``z (N, 3)`` standard normal deviates, ``gh_u (K, 3)`` / ``gh_logw (K,)`` the Gauss-Hermite nodes
@@ -734,6 +740,7 @@ def _propose_many(table, tx0, ty0, bits, inv_res, res, cells, pts, nrm, pred, pr
     # (it is the error of the shared increment), so every particle's matcher starts from it
     corr_d = np.zeros(3)
     guide_ok = False
+    improved = kind != 0
     if improved and guide >= 0 and n_rot_guide > 0:
         xg, _og, _lg, ng, eg = _search(pred[guide], pts, nrm, table, guide, tx0, ty0, bits, inv_res, res, cells,
                                        sigmas, ell_t, w_t, log_a, gain, pred[guide], info, True, max_iter,
@@ -742,6 +749,7 @@ def _propose_many(table, tx0, ty0, bits, inv_res, res, cells, pts, nrm, pred, pr
             _between(pred[guide], xg, corr_d)
             guide_ok = True
     x0 = np.empty(3)
+    zs = np.empty(3)
     for n in range(N):
         mu = pred[n]
         failed = True
@@ -771,7 +779,9 @@ def _propose_many(table, tx0, ty0, bits, inv_res, res, cells, pts, nrm, pred, pr
                                        ell_t, w_t, log_a, gain, mu, info, True, False, H0, g0, nocorr)
                 lw[j] = o + log_norm
             lse = _hermite_moments(lat, lw, gh_u, gh_logw, Lc, gm, gc, lr)
-            _sample_gaussian(gm, gc, z[n], floor, xs)
+            for i in range(3):
+                zs[i] = z_scale * z[n, i]
+            _sample_gaussian(gm, gc, zs, floor, xs)
             out_logw[n] = wgain * lse
         else:
             # the prior as proposal: mu + noise in the frame of mu

@@ -39,6 +39,7 @@ Kernels are numba-compiled pure functions over the arrays; they never draw rando
 from __future__ import annotations
 
 import math
+import mmap
 from dataclasses import dataclass
 
 import numpy as np
@@ -611,9 +612,8 @@ class TileMaps:
 
     # -------------------------------------------------------------------------------- pool
     def _alloc_pool(self, capacity: int) -> None:
-        T = self.T
         #: the pool: ``cells[t, ly, lx] = (hits, visits, mean, near)``, int16, mean/near two packed int8
-        self.cells = np.zeros((capacity, T, T, 4), dtype=np.int16)
+        self.cells = _zeros_lazy((capacity, self.T, self.T, 4), np.int16)
         self.refs = np.zeros(capacity, dtype=np.int32)
         self.free = np.zeros(capacity, dtype=np.int32)
         #: [free count, high water, copies, allocations, cells that became occupied, ... free]
@@ -629,7 +629,7 @@ class TileMaps:
         hw = int(self.meta[1])
         for name in ("cells", "refs", "free"):
             a = getattr(self, name)
-            b = np.zeros((new,) + a.shape[1:], dtype=a.dtype)
+            b = _zeros_lazy((new,) + a.shape[1:], a.dtype)
             if name == "free":
                 b[: int(self.meta[0])] = a[: int(self.meta[0])]
             else:
@@ -846,6 +846,22 @@ class TileMaps:
         dx[none] = NEAR_NONE
         dy[none] = 0
         return np.stack([dx, dy], axis=-1), origin
+
+
+def _zeros_lazy(shape: tuple[int, ...], dtype) -> NDArray:
+    """Zeros whose pages are committed on first write (anonymous ``mmap``), as transparent huge pages
+    where the system offers them (fewer page faults and TLB misses for the tile pool)."""
+    nbytes = int(np.prod(shape)) * np.dtype(dtype).itemsize
+    if nbytes < (1 << 21):
+        return np.zeros(shape, dtype=dtype)
+    buf = mmap.mmap(-1, nbytes, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+    advice = getattr(mmap, "MADV_HUGEPAGE", None)
+    if advice is not None:
+        try:
+            buf.madvise(advice)
+        except OSError:  # pragma: no cover - kernels without THP
+            pass
+    return np.frombuffer(buf, dtype=dtype).reshape(shape)
 
 
 def _unpack_np(v: NDArray[np.int16]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:

@@ -1,0 +1,273 @@
+"""``pfslam slam grid LOG``: Rao-Blackwellized particle filter grid SLAM (GMapping class).
+
+``LOG`` is a laser log path (CARMEN, DP-SLAM, Mines) or a dataset name (``semi/intel``, ``killian``,
+...).  Writes to ``--out``:
+
+* ``trajectory.tum`` -- the chosen particle's robot pose at **every** scan of the log (corrected at
+  the filter updates, chained by odometry from the last corrected pose in between, or matched against
+  its map with ``--refine-between``);
+* ``map.pgm`` / ``map.yaml`` (ROS map_server, trinary) and ``map.png`` -- its map;
+* ``summary.json`` -- inputs, parameters, seed, scans, updates, wall seconds, data duration, peak
+  memory, ESS after every update, resampling count, the time split (scan matching / map update /
+  resampling / other), and the map's tile statistics;
+* with ``--animate FILE.gif``: the map growing, with the particles and the path.
+
+Ctrl-C stops the run and writes what it has (``"interrupted": true`` in the summary, exit code 130).
+
+The map's counting model (``hits / visits`` per cell, :mod:`pfslam.slam.gridslam.tiles`) is written
+as occupancy probabilities by a monotone map that sends the occupancy threshold ``occ_thresh`` to
+0.7 (so the cells the scan matcher takes as occupied are occupied in the PGM), 0 to 0 and 1 to 1;
+unvisited cells are unknown.
+"""
+
+from __future__ import annotations
+
+import math
+import resource
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from .common import add_common, prepare_out, progress, write_summary
+from .main import InputError
+
+
+def register(algos) -> None:
+    """Add ``grid`` to the ``pfslam slam`` sub-commands."""
+    p = algos.add_parser("grid", help="grid SLAM: Rao-Blackwellized particle filter, improved proposal")
+    p.add_argument("log", help="laser log path or dataset name (semi/intel, killian, ...)")
+    add_common(p)
+    p.add_argument("--particles", type=int, default=30, help="number of particles (default 30)")
+    p.add_argument(
+        "--proposal", choices=["improved", "odometry"], default="improved", help="proposal (default improved)"
+    )
+    p.add_argument("--animate", type=Path, default=None, metavar="FILE.gif", help="write an animation")
+    p.add_argument("--max-scans", type=int, default=None, help="stop after this many scans")
+    p.add_argument(
+        "--refine-between",
+        action="store_true",
+        help="match the scans between updates against the final map (default: odometry-chained)",
+    )
+    p.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="NAME=VALUE",
+        help="other GridSLAMParams fields, e.g. --set ogain=3 maxUrange=20",
+    )
+    p.set_defaults(func=run)
+
+
+def _parse_set(items: list[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in items:
+        if "=" not in item:
+            raise InputError(f"--set: expected NAME=VALUE, found {item!r}")
+        k, v = item.split("=", 1)
+        val: Any = v
+        for conv in (int, float):
+            try:
+                val = conv(v)
+                break
+            except ValueError:
+                pass
+        if v in ("True", "False", "true", "false"):
+            val = v.lower() == "true"
+        elif v in ("None", "none"):
+            val = None
+        out[k] = val
+    return out
+
+
+def map_grid(prob, origin, resolution: float, occ_thresh: float):
+    """The counting map as a :class:`pfslam.maps.OccupancyGrid` (see the module docstring)."""
+    import numpy as np
+
+    from pfslam.maps import OccupancyGrid
+
+    f = np.asarray(prob, dtype=np.float64)
+    unknown = np.isnan(f)
+    f = np.where(unknown, 0.0, f)
+    p = np.where(f < occ_thresh, 0.7 * f / occ_thresh, 0.7 + 0.3 * (f - occ_thresh) / max(1.0 - occ_thresh, 1e-9))
+    p = np.clip(p, 1e-3, 1 - 1e-3)
+    lo = np.log(p / (1.0 - p)).astype(np.float32)
+    lo[unknown] = 0.0
+    if lo.size == 0:
+        lo = np.zeros((1, 1), np.float32)
+    return OccupancyGrid(lo, resolution, origin)
+
+
+class _Animation:
+    """Frames of the best particle's map (downsampled), its path and the particles, every few updates."""
+
+    def __init__(self, path: Path, every: int = 10, max_px: int = 480) -> None:
+        self.path = path
+        self.every = every
+        self.max_px = max_px
+        self.frames: list[tuple[Any, tuple[float, float], float, Any, Any]] = []
+
+    def __call__(self, slam, updated: bool) -> None:
+        if not updated or (slam.n_updates - 1) % self.every != 0:
+            return
+        import numpy as np
+
+        prob, origin, res = slam.map_probability()
+        if prob.size == 0:
+            return
+        step = max(1, int(math.ceil(max(prob.shape) / self.max_px)))
+        small = prob[::step, ::step].copy()
+        _, traj = slam.trajectory()
+        self.frames.append((small, origin, res * step, traj[:, :2].copy(), np.asarray(slam.poses)[:, :2]))
+
+    def write(self) -> Path | None:
+        if not self.frames:
+            return None
+        import numpy as np
+        from PIL import Image, ImageDraw
+
+        # a common canvas: the union of the frames' extents
+        x0 = min(f[1][0] for f in self.frames)
+        y0 = min(f[1][1] for f in self.frames)
+        x1 = max(f[1][0] + f[0].shape[1] * f[2] for f in self.frames)
+        y1 = max(f[1][1] + f[0].shape[0] * f[2] for f in self.frames)
+        res = max(f[2] for f in self.frames)
+        W = max(1, int(math.ceil((x1 - x0) / res)))
+        H = max(1, int(math.ceil((y1 - y0) / res)))
+        images = []
+        for small, origin, r, traj, parts in self.frames:
+            canvas = np.full((H, W), 128, np.uint8)
+            g = np.where(np.isnan(small), 128, np.clip(255 * (1 - np.nan_to_num(small) * 2.5), 0, 255)).astype(np.uint8)
+            ox = int((origin[0] - x0) / res)
+            oy = int((origin[1] - y0) / res)
+            k = max(1, int(round(res / r)))
+            g = g[::k, ::k]
+            h, w = min(g.shape[0], H - oy), min(g.shape[1], W - ox)
+            if h > 0 and w > 0:
+                canvas[oy : oy + h, ox : ox + w] = g[:h, :w]
+            im = Image.fromarray(np.ascontiguousarray(canvas[::-1]), "L").convert("RGB")
+            d = ImageDraw.Draw(im)
+
+            def px(p):
+                return ((p[0] - x0) / res, H - 1 - (p[1] - y0) / res)
+
+            if traj.shape[0] > 1:
+                d.line([px(p) for p in traj], fill=(220, 30, 30), width=1)
+            for q in parts:
+                u, v = px(q)
+                d.ellipse([u - 1, v - 1, u + 1, v + 1], fill=(30, 60, 230))
+            images.append(im)
+        images[0].save(self.path, save_all=True, append_images=images[1:], duration=80, loop=0)
+        return self.path
+
+
+def run(args) -> int:
+    import numpy as np
+
+    from pfslam.datasets import open_laser_log
+    from pfslam.datasets.errors import DataFormatError, DatasetNotFound
+    from pfslam.datasets.tum import write_tum
+    from pfslam.maps import save_map, save_png
+    from pfslam.slam.gridslam import GridSLAM, GridSLAMParams, warmup
+    from pfslam.types import LaserScan
+
+    if args.particles < 1:
+        raise InputError(f"--particles: expected a number >= 1, found {args.particles}")
+    if args.max_scans is not None and args.max_scans < 1:
+        raise InputError(f"--max-scans: expected a number >= 1, found {args.max_scans}")
+    overrides = _parse_set(args.set)
+    overrides.update(particles=args.particles, proposal=args.proposal)
+    if args.refine_between:
+        overrides["refine_between"] = True
+    try:
+        params = GridSLAMParams().replace(**overrides)
+    except (ValueError, TypeError) as exc:
+        raise InputError(str(exc)) from exc
+    try:
+        records = open_laser_log(args.log, data=args.data)
+    except DatasetNotFound as exc:
+        raise InputError(str(exc)) from exc
+    except (ValueError, OSError) as exc:
+        raise InputError(f"{args.log}: {exc}") from exc
+    out = prepare_out(args.out)
+
+    jit_s = warmup(params)  # compile / load the kernels outside the timed run
+    slam = GridSLAM(params)
+    rng = np.random.default_rng(args.seed)
+    bar = progress(desc="grid slam", quiet=args.quiet, unit="scan")
+    anim = _Animation(args.animate) if args.animate is not None else None
+
+    def callback(s, updated: bool) -> None:
+        bar.update(1)
+        if updated and not args.quiet and s.n_updates % 20 == 0:
+            bar.set_postfix(updates=s.n_updates, ess=f"{s._ess[-1]:.1f}" if s._ess else "-")
+        if anim is not None:
+            anim(s, updated)
+
+    scans_only = (r for r in records if isinstance(r, LaserScan))
+    t0 = time.perf_counter()
+    try:
+        result = slam.run(scans_only, rng, max_scans=args.max_scans, callback=callback)
+    except DataFormatError as exc:
+        raise InputError(str(exc)) from exc
+    finally:
+        bar.close()
+    wall = time.perf_counter() - t0
+    interrupted = result.interrupted
+    if result.n_scans == 0:
+        raise InputError(f"{args.log}: no laser scans found")
+
+    write_tum(out / "trajectory.tum", result.timestamps, result.poses)
+    prob, origin, res = slam.map_probability(result.best)
+    grid = map_grid(prob, origin, res, params.occ_thresh)
+    save_map(grid, out / "map")
+    save_png(grid, out / "map.png", trajectory=result.poses)
+    anim_path = anim.write() if anim is not None else None
+    st = slam.maps.stats()
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    if sys.platform == "darwin":  # pragma: no cover - bytes there
+        peak_mb /= 1024.0
+    summary = {
+        "inputs": {"log": str(args.log), "data": str(args.data) if args.data else None},
+        "algorithm": "grid (Rao-Blackwellized PF, improved proposal)" if params.proposal == "improved" else "grid",
+        "seed": args.seed,
+        "parameters": asdict(params),
+        "interrupted": bool(interrupted),
+        "scans": result.n_scans,
+        "updates": result.n_updates,
+        "particle_updates": result.n_updates * params.particles,
+        "wall_s": wall,
+        "jit_s": jit_s,
+        "particle_updates_per_s": result.n_updates * params.particles / wall if wall > 0 else None,
+        "data_duration_s": float(result.timestamps[-1] - result.timestamps[0]),
+        "peak_memory_mb": peak_mb,
+        "best_particle": result.best,
+        "resamplings": result.n_resamplings,
+        "failed_matches": result.failed_matches,
+        "ess": [round(float(e), 3) for e in result.ess],
+        "timings_s": result.timings,
+        "map": {
+            "resolution": res,
+            "origin": list(origin),
+            "shape": list(prob.shape),
+            "live_tiles": st.live_tiles,
+            "tile_references": st.table_refs,
+            "shared_tiles": st.shared_tiles,
+            "tile_bytes": st.tile_bytes,
+            "copies": st.copies,
+        },
+        "outputs": ["trajectory.tum", "map.pgm", "map.yaml", "map.png", "summary.json"]
+        + ([str(anim_path)] if anim_path else []),
+    }
+    write_summary(out, summary)
+    if not args.quiet:
+        print(
+            f"grid slam: {result.n_scans} scans, {result.n_updates} updates in {wall:.1f} s "
+            f"({summary['particle_updates_per_s'] or 0:.0f} particle-updates/s), peak {peak_mb:.0f} MB -> {out}",
+            file=sys.stderr,
+        )
+    if interrupted:
+        print("pfslam: interrupted; wrote what was done", file=sys.stderr)
+        return 130
+    return 0

@@ -1,0 +1,150 @@
+"""Grid SLAM (Rao-Blackwellized particle filter with the improved proposal) on a seeded simulated office."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pfslam.eval import ate
+from pfslam.geometry import between, compose
+from pfslam.sim import make_office, simulate
+from pfslam.slam.gridslam import GridSLAM, GridSLAMParams
+
+
+@pytest.fixture(scope="module")
+def office_run():
+    """A 24 m x 18 m office, one lap of its corridor loops (108 m, 396 scans at 2 Hz, 180 beams)."""
+    world = make_office(3, 24.0, 18.0)
+    return simulate(3, world=world, n_loops=1, rate=2.0, lidar={"n_beams": 180})
+
+
+@pytest.fixture(scope="module")
+def office_slam(office_run):
+    slam = GridSLAM(GridSLAMParams(particles=10))
+    res = slam.run(office_run.scans, np.random.default_rng(0))
+    return slam, res
+
+
+def test_ate_on_simulated_loop(office_run, office_slam):
+    """ATE (SE(2)-aligned RMSE) below 5 cm, and below a tenth of the odometry's (about 0.9 m here)."""
+    slam, res = office_slam
+    sim = office_run
+    assert res.n_scans == len(sim.scans) and not res.interrupted
+    assert 100 < res.n_updates < res.n_scans
+    a = ate(res.timestamps, res.poses, sim.timestamps, sim.true_poses).summary()
+    o = ate(sim.timestamps, sim.odom_poses, sim.timestamps, sim.true_poses).summary()
+    assert o["ate_rmse"] > 0.5
+    assert a["ate_rmse"] < 0.05
+    assert a["ate_rmse"] < 0.1 * o["ate_rmse"]
+    assert a["heading_rmse_deg"] < 1.0
+    assert res.failed_matches == 0
+
+
+def test_poses_between_updates_are_chained_by_odometry(office_run, office_slam):
+    """Every scan has a pose; between updates it is the last corrected pose (+) the odometry increment."""
+    _, res = office_slam
+    odom = np.array([s.odom_pose for s in office_run.scans])
+    upd = np.flatnonzero(res.updates)
+    assert upd[0] == 0
+    last = upd[np.searchsorted(upd, np.arange(res.n_scans), side="right") - 1]
+    expect = compose(res.poses[last], between(odom[last], odom))
+    np.testing.assert_allclose(res.poses, expect, atol=1e-9)
+
+
+def test_maps_are_shared_after_resampling(office_slam):
+    """Resampling left tiles shared between particles: fewer live tiles than the particles' tables
+    reference, and the best particle's map holds the walls it saw."""
+    slam, res = office_slam
+    assert res.n_resamplings >= 1
+    st = slam.maps.stats()
+    assert st.shared_tiles > 0
+    assert st.table_refs > st.live_tiles
+    assert st.sharing > 1.2
+    occ, _ = slam.maps.occupied(res.best)
+    assert occ.sum() > 2000
+
+
+def test_map_matches_world(office_run, office_slam):
+    """Occupied cells of the best map lie on the world's walls: 90 % within 10 cm after aligning the
+    trajectory frame (the map frame is the odometry frame of the first scan = the world frame here)."""
+    from pfslam.sim.world import point_segment_distance
+
+    slam, res = office_slam
+    pts = slam.maps.hit_points(res.best)
+    d = point_segment_distance(pts, office_run.world.walls)
+    assert np.mean(d < 0.10) > 0.9
+
+
+def test_same_seed_same_run_bit_for_bit(office_run):
+    scans = office_run.scans[:120]
+    p = GridSLAMParams(particles=6, resampleThreshold=0.9)
+    runs = [GridSLAM(p).run(scans, np.random.default_rng(s)) for s in (5, 5, 6)]
+    np.testing.assert_array_equal(runs[0].poses, runs[1].poses)
+    np.testing.assert_array_equal(runs[0].ess, runs[1].ess)
+    assert runs[0].n_resamplings > 0
+    assert not np.array_equal(runs[0].poses, runs[2].poses)
+
+
+def test_odometry_proposal(office_run):
+    """The plain motion-model proposal runs and weights by the likelihood (no matching)."""
+    scans = office_run.scans[:80]
+    slam = GridSLAM(GridSLAMParams(particles=8, proposal="odometry"))
+    res = slam.run(scans, np.random.default_rng(1))
+    assert res.n_scans == 80 and np.all(np.isfinite(res.poses))
+    assert res.failed_matches == 0
+    assert np.all(slam.last_info[:, 1] == 0)  # no matcher iterations
+    assert abs(np.exp(slam.log_weights).sum() - 1) < 1e-9
+
+
+def test_interrupt_returns_what_it_has(office_run):
+    def records():
+        for k, s in enumerate(office_run.scans):
+            if k == 50:
+                raise KeyboardInterrupt
+            yield s
+
+    slam = GridSLAM(GridSLAMParams(particles=4))
+    res = slam.run(records(), np.random.default_rng(0))
+    assert res.interrupted
+    assert res.n_scans == 50 and res.poses.shape == (50, 3) and np.all(np.isfinite(res.poses))
+
+
+def test_refine_between_keeps_update_poses(office_run):
+    """``refine_between`` changes only the poses of scans between updates, and keeps them close to the
+    truth (the simulated odometry between updates is good to a few cm)."""
+    scans = office_run.scans[:100]
+    p = GridSLAMParams(particles=4)
+    a = GridSLAM(p).run(scans, np.random.default_rng(2))
+    b = GridSLAM(p.replace(refine_between=True)).run(scans, np.random.default_rng(2))
+    np.testing.assert_array_equal(a.poses[a.updates], b.poses[b.updates])
+    assert not np.array_equal(a.poses[~a.updates], b.poses[~b.updates])
+    err = ate(b.timestamps, b.poses, office_run.timestamps[:100], office_run.true_poses[:100]).summary()
+    assert err["ate_rmse"] < 0.05
+
+
+def test_params_validation_and_replace():
+    p = GridSLAMParams()
+    assert (p.particles, p.srr, p.srt, p.str, p.stt) == (30, 0.1, 0.2, 0.1, 0.2)
+    assert (p.linearUpdate, p.angularUpdate, p.resampleThreshold, p.delta) == (1.0, 0.5, 0.5, 0.05)
+    assert p.replace(particles=7).particles == 7
+    for bad in (dict(particles=0), dict(delta=-1.0), dict(proposal="magic"), dict(resampleThreshold=1.5),
+                dict(kernelSize=0), dict(outlier=1.0), dict(resampler="nope")):  # fmt: skip
+        with pytest.raises((ValueError, KeyError)):
+            GridSLAMParams(**bad)
+    with pytest.raises(ValueError, match="unknown"):
+        p.replace(colour="red")
+    with pytest.raises(ValueError):
+        GridSLAM(p).step("not a scan", np.random.default_rng(0))
+    with pytest.raises(ValueError):
+        GridSLAM(p, initial_pose=[0.0, 1.0])
+
+
+def test_first_scan_is_shared_by_all_particles(office_run):
+    slam = GridSLAM(GridSLAMParams(particles=5))
+    assert slam.step(office_run.scans[0], np.random.default_rng(0))
+    st = slam.maps.stats()
+    assert st.shared_tiles == st.live_tiles and st.table_refs == 5 * st.live_tiles
+    np.testing.assert_allclose(slam.poses, np.repeat(office_run.scans[0].odom_pose[None], 5, axis=0))
+    assert math.isclose(np.exp(slam.log_weights).sum(), 1.0)

@@ -1,0 +1,69 @@
+"""``pfslam slam grid``: outputs, summary, interruption, bad input."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from pfslam.cli.main import main
+from pfslam.datasets import read_tum
+from pfslam.sim import make_office, simulate, write_log
+
+
+@pytest.fixture(scope="module")
+def sim_log(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sim")
+    run = simulate(4, world=make_office(4, 24.0, 18.0), n_loops=1, rate=2.0, lidar={"n_beams": 120})
+    write_log(run, out, picture=False)
+    return out / "log.clf", run
+
+
+def test_slam_grid_writes_everything(sim_log, tmp_path):
+    log, run = sim_log
+    out = tmp_path / "grid"
+    gif = out / "anim.gif"
+    rc = main(["slam", "grid", str(log), "--out", str(out), "--particles", "4", "--max-scans", "70",
+               "--seed", "3", "--quiet", "--animate", str(gif)])  # fmt: skip
+    assert rc == 0
+    for f in ("trajectory.tum", "map.pgm", "map.yaml", "map.png", "summary.json"):
+        assert (out / f).exists(), f
+    assert gif.exists() and gif.stat().st_size > 0
+    t, poses = read_tum(out / "trajectory.tum")
+    assert t.shape == (70,)  # a pose for every scan
+    np.testing.assert_allclose(t, run.timestamps[:70], atol=1e-6)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["scans"] == 70 and 0 < s["updates"] < 70
+    assert s["seed"] == 3 and s["parameters"]["particles"] == 4 and not s["interrupted"]
+    assert len(s["ess"]) == s["updates"] - 1  # the first scan initialises, no weighting
+    for k in ("scan_matching", "map_update", "resampling", "other", "total"):
+        assert k in s["timings_s"]
+    assert s["peak_memory_mb"] > 0 and s["data_duration_s"] > 0 and s["wall_s"] > 0
+    assert s["map"]["shared_tiles"] >= 0 and s["resamplings"] >= 0
+    yaml = (out / "map.yaml").read_text()
+    assert "resolution: 0.05" in yaml and "mode: trinary" in yaml
+
+
+def test_slam_grid_odometry_proposal(sim_log, tmp_path):
+    log, _ = sim_log
+    rc = main(["slam", "grid", str(log), "--out", str(tmp_path / "o"), "--particles", "3",
+               "--max-scans", "30", "--proposal", "odometry", "--quiet"])  # fmt: skip
+    assert rc == 0
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert s["parameters"]["proposal"] == "odometry"
+
+
+def test_slam_grid_bad_input(tmp_path, capsys):
+    bad = tmp_path / "bad.clf"
+    bad.write_text("FLASER 3 1.0 2.0 x 0 0 0 0 0 0 0 host 0\n")
+    rc = main(["slam", "grid", str(bad), "--out", str(tmp_path / "x"), "--quiet"])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "pfslam: error:" in err and "bad.clf:1" in err
+    rc = main(["slam", "grid", "no/such/log", "--out", str(tmp_path / "y"), "--quiet"])
+    assert rc == 2
+    rc = main(["slam", "grid", str(bad), "--out", str(tmp_path / "z"), "--particles", "0", "--quiet"])
+    assert rc == 2
+    rc = main(["slam", "grid", str(bad), "--out", str(tmp_path / "z"), "--set", "ogain", "--quiet"])
+    assert rc == 2
