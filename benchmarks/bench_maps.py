@@ -6,13 +6,16 @@ some furniture) is built here so that the benchmark does not depend on the simul
 
 Figures (all on one core):
 
-* ``cast_rays_per_s``: :func:`pfslam.maps.cast_rays` with a prebuilt free-square index, 360 beams
-  from each of 2,000 random free poses, 30 m max range (``cast_rays_per_s_no_index``: cell-by-cell
-  walk; ``index_build_s``: cost of the index).
+* ``cast_rays_per_s``: :func:`pfslam.maps.cast_rays` with a prebuilt free-rectangle index
+  (:func:`pfslam.maps.raycast.free_rectangle_index`), 360 beams from each of 2,000 random free
+  poses, 30 m max range (``cast_rays_per_s_square_index``: with :func:`pfslam.maps.free_square_index`;
+  ``cast_rays_per_s_no_index``: cell-by-cell walk; ``index_build_s`` / ``square_index_build_s``:
+  cost of the indexes).
 * ``insert_scans_per_s``: :meth:`OccupancyGrid.insert_scan` of 360-beam scans (ranges up to
   30 m, cast in the office from random free poses) one call per scan into a 40 m x 30 m grid;
   ``insert_scans_per_s_growing``: the same starting from a 10 m x 10 m grid that grows;
   ``insert_scans_per_s_uniform_0_30m``: a stress case with every range uniform in [0, 30) m.
+* ``sim_office_*``: the same two figures in the simulator's office (:func:`sim_office`).
 
 Each figure is the best of several repeats (wall clock); the ``_cpu`` figures divide by the
 thread's CPU time instead, which other processes on a shared machine disturb less.
@@ -25,6 +28,7 @@ import time
 import numpy as np
 
 from pfslam.maps import OccupancyGrid, cast_rays, free_square_index
+from pfslam.maps.raycast import free_rectangle_index
 
 
 def office_world(resolution: float = 0.05, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -101,12 +105,15 @@ def run(repeats: int = 5) -> dict:
     # ray casting
     poses = free_poses(occ, origin, res, 2000, rng)
     n_rays = poses.shape[0] * angles.size
-    index = free_square_index(occ)  # also compiles
+    index = free_rectangle_index(occ)  # also compiles
+    square = free_square_index(occ)
     cast_rays(occ, origin, res, poses[:4], angles, max_range, index=index)
     cast_rays(occ, origin, res, poses[:4], angles, max_range)
-    t_index = _best(lambda: free_square_index(occ), repeats)
+    t_index = _best(lambda: free_rectangle_index(occ), repeats)
+    t_square_index = _best(lambda: free_square_index(occ), repeats)
     cpu: list = []
     t_cast = _best(lambda: cast_rays(occ, origin, res, poses, angles, max_range, index=index), repeats, cpu)
+    t_square = _best(lambda: cast_rays(occ, origin, res, poses, angles, max_range, index=square), repeats)
     few = poses[:200]
     t_plain = _best(lambda: cast_rays(occ, origin, res, few, angles, max_range), repeats)
     ranges = cast_rays(occ, origin, res, poses, angles, max_range, index=index)
@@ -143,8 +150,10 @@ def run(repeats: int = 5) -> dict:
         "mean_range_m": float(ranges.mean()),
         "cast_rays_per_s": n_rays / t_cast,
         "cast_rays_per_s_cpu": n_rays / cpu[0],
+        "cast_rays_per_s_square_index": n_rays / t_square,
         "cast_rays_per_s_no_index": few.shape[0] * angles.size / t_plain,
         "index_build_s": t_index,
+        "square_index_build_s": t_square_index,
         "insert_scans_per_s": n_scans / t_insert,
         "insert_scans_per_s_cpu": n_scans / cpu[1],
         "insert_scans_per_s_growing": n_scans / t_grow,
@@ -154,9 +163,13 @@ def run(repeats: int = 5) -> dict:
 
 
 def sim_office(repeats: int = 5) -> dict:
-    """The same two figures in the simulator's office (``pfslam.sim.make_office(0)``, 40 m x 30 m): rays
-    cast from the poses of a simulated run, and that run's own 360-beam scans (30 m max range)
-    inserted one call per scan."""
+    """The same two figures in the simulator's office (``pfslam.sim.make_office(0).to_grid(0.05)``,
+    40 m x 30 m plus a 1 m margin): rays cast from the laser poses of a simulated run (one loop,
+    1,941 poses, 360 beams, 30 m) with a free-rectangle index (``_square_index``: free-square
+    index), and that run's own 360-beam scans (30 m max range, about 1% max-range readings that
+    clear 30 m and grow the grid) inserted one call per scan into a grid starting at the world's
+    extent.  ``_cpu`` figures divide by the thread's CPU time."""
+    from pfslam.geometry import compose
     from pfslam.sim import make_office, simulate
 
     res, max_range = 0.05, 30.0
@@ -166,13 +179,15 @@ def sim_office(repeats: int = 5) -> dict:
     result = simulate(0, world=world, n_loops=1)
     scans = result.scans
     angles = scans[0].angles
-    from pfslam.geometry import compose
-
     poses = compose(result.true_poses, result.laser_offset)
-    index = free_square_index(occ)
-    cast_rays(occ, grid.origin, res, poses[:4], angles, max_range, index=index)
-    t_cast = _best(lambda: cast_rays(occ, grid.origin, res, poses, angles, max_range, index=index), repeats)
-    ranges = cast_rays(occ, grid.origin, res, poses, angles, max_range, index=index)
+    index = free_rectangle_index(occ)
+    square = free_square_index(occ)
+    org = grid.origin
+    cast_rays(occ, org, res, poses[:4], angles, max_range, index=index)
+    cpu: list = []
+    t_cast = _best(lambda: cast_rays(occ, org, res, poses, angles, max_range, index=index), repeats, cpu)
+    t_square = _best(lambda: cast_rays(occ, org, res, poses, angles, max_range, index=square), repeats)
+    ranges = cast_rays(occ, org, res, poses, angles, max_range, index=index)
     n = min(1000, len(scans))
 
     def insert(g):
@@ -180,11 +195,16 @@ def sim_office(repeats: int = 5) -> dict:
             g.insert_scan(poses[k], scans[k].ranges, angles, max_range)
 
     b = grid.bounds
-    t_ins = _best(lambda: insert(OccupancyGrid.empty(b[2] - b[0], b[3] - b[1], res, origin=b[:2])), repeats)
+    t_ins = _best(lambda: insert(OccupancyGrid.empty(b[2] - b[0], b[3] - b[1], res, origin=b[:2])), repeats,
+                  cpu)
+    n_rays = poses.shape[0] * angles.size
     return {
-        "sim_office_cast_rays_per_s": poses.shape[0] * angles.size / t_cast,
+        "sim_office_cast_rays_per_s": n_rays / t_cast,
+        "sim_office_cast_rays_per_s_cpu": n_rays / cpu[0],
+        "sim_office_cast_rays_per_s_square_index": n_rays / t_square,
         "sim_office_mean_range_m": float(ranges.mean()),
         "sim_office_insert_scans_per_s": n / t_ins,
+        "sim_office_insert_scans_per_s_cpu": n / cpu[1],
         "sim_office_scans": n,
     }
 

@@ -4,9 +4,11 @@
 compilation / cache loading), on one core (the kernels are single-threaded):
 
 * ``odometry_sample_1e6_ms``: :meth:`OdometryMotionModel.sample` of 10^6 particles, i.e. drawing
-  the ``(3, N)`` standard normals *and* moving the particles; ``odometry_normals_1e6_ms`` and
-  ``odometry_kernel_1e6_ms`` split it into the draw and the compiled kernel
-  (:meth:`~OdometryMotionModel.apply_noise`).  Target: sampling <= 20 ms.
+  the 3 x 10^6 standard normals *and* moving the particles (one kernel, block by block);
+  ``odometry_normals_1e6_ms`` is the same draw on its own (:func:`pfslam.models.motion.fast_standard_normal`,
+  3 x 10^6 values; ``numpy_normals_3e6_ms``: ``rng.standard_normal`` for comparison) and
+  ``odometry_kernel_1e6_ms`` the move with given normals (:meth:`~OdometryMotionModel.apply_noise`).
+  Target: sampling <= 20 ms.  ``odometry_sample_1e6_cpu_ms`` divides by the thread's CPU time.
 * ``velocity_sample_1e6_ms``: the same for the velocity model.
 * ``likelihood_field_5000x60_ms``: :meth:`LikelihoodFieldModel.log_likelihood` of 5,000 particles
   x 60 beams against a precomputed table of a 20 m x 20 m map at 5 cm.
@@ -25,17 +27,22 @@ import numpy as np
 from scipy.ndimage import distance_transform_edt
 
 from pfslam.models import BeamModel, LikelihoodFieldModel, OdometryMotionModel, VelocityMotionModel
+from pfslam.models.motion import fast_standard_normal
 
 RES = 0.05
 SIZE = 400  # cells: 20 m x 20 m
 
 
-def _best_of(fn, repeats: int) -> float:
-    best = np.inf
+def _best_of(fn, repeats: int, cpu: list | None = None) -> float:
+    best = best_cpu = np.inf
     for _ in range(repeats):
+        c0 = time.thread_time()
         t0 = time.perf_counter()
         fn()
         best = min(best, time.perf_counter() - t0)
+        best_cpu = min(best_cpu, time.thread_time() - c0)
+    if cpu is not None:
+        cpu.append(best_cpu)
     return best
 
 
@@ -81,8 +88,13 @@ def run(repeats: int = 7, seed: int = 0) -> dict:
     u = (np.array([1.0, 2.0, 0.3]), np.array([1.2, 2.1, 0.4]))
     noise = rng.standard_normal((3, n))
     odo.sample(poses, u, rng)  # warm-up
-    out["odometry_sample_1e6_ms"] = 1e3 * _best_of(lambda: odo.sample(poses, u, rng), repeats)
-    out["odometry_normals_1e6_ms"] = 1e3 * _best_of(lambda: rng.standard_normal((3, n)), repeats)
+    odo.apply_noise(poses, u, noise)
+    fast_standard_normal(rng, (n, 3))
+    cpu: list = []
+    out["odometry_sample_1e6_ms"] = 1e3 * _best_of(lambda: odo.sample(poses, u, rng), repeats, cpu)
+    out["odometry_sample_1e6_cpu_ms"] = 1e3 * cpu[0]
+    out["odometry_normals_1e6_ms"] = 1e3 * _best_of(lambda: fast_standard_normal(rng, (n, 3)), repeats)
+    out["numpy_normals_3e6_ms"] = 1e3 * _best_of(lambda: rng.standard_normal((3, n)), repeats)
     out["odometry_kernel_1e6_ms"] = 1e3 * _best_of(lambda: odo.apply_noise(poses, u, noise), repeats)
     vel = VelocityMotionModel((0.05, 0.01, 0.02, 0.05, 0.01, 0.01))
     vel.sample(poses, (0.5, 0.2), 0.1, rng)

@@ -154,7 +154,9 @@ def main(argv: list[str] | None = None) -> int:
             r = q.get()
             p.join()
         runs.append(r)
-        short = {k: r.get(k) for k in ("seed", "updates", "wall_s", "particle_updates_per_s_cpu", "peak_rss_mb")}
+        short = {
+            k: r.get(k) for k in ("seed", "updates", "wall_s", "particle_updates_per_s_cpu", "peak_rss_mb")
+        }
         if "relations" in r:
             rr = r["relations"]
             short["rel"] = (
@@ -166,7 +168,12 @@ def main(argv: list[str] | None = None) -> int:
         if "error" in r:
             short["error"] = r["error"]
         print(json.dumps(short), file=sys.stderr, flush=True)
-    summary: dict[str, Any] = {"dataset": a.dataset, "particles": a.particles, "overrides": overrides, "runs": runs}
+    summary: dict[str, Any] = {
+        "dataset": a.dataset,
+        "particles": a.particles,
+        "overrides": overrides,
+        "runs": runs,
+    }
     ok = [r for r in runs if "relations" in r]
     if ok:
         tm = np.array([r["relations"]["trans_mean"] for r in ok])

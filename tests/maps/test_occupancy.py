@@ -317,3 +317,91 @@ def test_growth_refuses_absurd_extents():
     with pytest.raises(ValueError, match="exceed"):
         g.insert_scan([5000.0, 5000.0, 0.0], [1.0], [0.0], 5.0)
     assert g.shape == (20, 20) and not g.log_odds.any()
+
+
+def reference_insert(lo, origin, res, pose, ranges, angles, max_range, l_occ=0.85, l_free=-0.4, l_min=-5.0,
+                     l_max=5.0):
+    """The documented semantics, by brute force over all cells (slab test per beam, as segment_cells):
+    end cells of returns get ``l_occ``, the other cells the beams pass through ``l_free``, each cell
+    once per scan; max-range readings clear ``max_range``."""
+    H, W = lo.shape
+    x0 = origin[0] + np.arange(W) * res
+    y0 = origin[1] + np.arange(H) * res
+    X0, Y0 = np.meshgrid(x0, y0)
+    occ = np.zeros((H, W), bool)
+    free = np.zeros((H, W), bool)
+    for r, a in zip(ranges, angles):
+        hit = 0.0 <= r < max_range
+        length = r if hit else max_range
+        th = pose[2] + a
+        dx, dy = math.cos(th), math.sin(th)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tx = np.sort(np.stack([(X0 - pose[0]) / dx, (X0 + res - pose[0]) / dx]), axis=0)
+            ty = np.sort(np.stack([(Y0 - pose[1]) / dy, (Y0 + res - pose[1]) / dy]), axis=0)
+        tin = np.maximum(np.maximum(tx[0], ty[0]), 0.0)
+        tout = np.minimum(np.minimum(tx[1], ty[1]), length)
+        free |= tin < tout
+        if hit:
+            ex, ey = pose[0] + r * dx, pose[1] + r * dy
+            ix, iy = math.floor((ex - origin[0]) / res), math.floor((ey - origin[1]) / res)
+            if 0 <= ix < W and 0 <= iy < H:
+                occ[iy, ix] = True
+    out = lo.astype(np.float64)
+    out[occ] += l_occ
+    out[free & ~occ] += l_free
+    return np.clip(out, l_min, l_max).astype(np.float32)
+
+
+def test_many_scans_match_the_reference_across_stamp_wraparound():
+    # more than 255 scans (the per-scan marks wrap round), one by one and in one batch
+    rng = np.random.default_rng(6)
+    g = OccupancyGrid.empty(2.0, 1.5, 0.1, origin=(0.0, 0.0))
+    b = g.copy()
+    ref = g.log_odds.copy()
+    S, B = 300, 6
+    poses = np.column_stack([rng.uniform(0.2, 1.8, S), rng.uniform(0.2, 1.3, S), rng.uniform(-4, 4, S)])
+    ranges = rng.uniform(0.0, 1.2, (S, B))
+    ranges[rng.random((S, B)) < 0.2] = np.inf
+    angles = rng.uniform(-np.pi, np.pi, B)
+    for p, r in zip(poses, ranges):
+        g.insert_scan(p, r, angles, 1.0, grow=False)
+        ref = reference_insert(ref, g.origin, 0.1, p, r, angles, 1.0)
+    b.insert_scans(poses, ranges, angles, 1.0, grow=False)
+    assert np.array_equal(g.log_odds, ref) and np.array_equal(b.log_odds, ref)
+    assert ref.min() == -5.0 and len(np.unique(ref)) > 10  # clamped, and many histories
+
+
+def test_growing_grid_matches_the_reference_on_its_final_extent():
+    rng = np.random.default_rng(7)
+    g = OccupancyGrid.empty(1.0, 1.0, 0.02, origin=(0.0, 0.0))  # grows by 64 cells = 1.28 m
+    S, B = 40, 5
+    poses = np.column_stack([rng.uniform(0.1, 0.9, S), rng.uniform(0.1, 0.9, S), rng.uniform(-4, 4, S)])
+    ranges = rng.uniform(0.0, 3.0, (S, B))
+    ranges[rng.random((S, B)) < 0.2] = np.nan
+    angles = rng.uniform(-np.pi, np.pi, B)
+    shapes = set()
+    for p, r in zip(poses, ranges):
+        g.insert_scan(p, r, angles, 2.5)
+        shapes.add(g.shape)
+    assert len(shapes) > 2  # grew several times
+    ref = np.zeros(g.shape, np.float32)
+    for p, r in zip(poses, ranges):
+        ref = reference_insert(ref, g.origin, 0.02, p, r, angles, 2.5)
+    assert np.array_equal(g.log_odds, ref)
+
+
+def test_changed_parameters_and_angles_take_effect():
+    # parameters and beam directions are remembered between calls; any change must be seen
+    g = OccupancyGrid.empty(2.0, 2.0, 0.1, origin=(0.0, 0.0))
+    angles = np.array([0.0])
+    g.insert_scan([0.55, 0.55, 0.0], [0.5], angles, 5.0)
+    assert g.log_odds[5, 10] == np.float32(0.85)
+    g.insert_scan([0.55, 0.55, 0.0], [0.5], angles, 5.0, l_occ=2.0)
+    assert g.log_odds[5, 10] == np.float32(2.85)
+    angles[0] = np.pi / 2  # same array, changed in place: the beam now goes up
+    g.insert_scan([0.55, 0.55, 0.0], [0.5], angles, 5.0)
+    assert g.log_odds[10, 5] == np.float32(0.85) and g.log_odds[5, 10] == np.float32(2.85)
+    with pytest.raises(ValueError, match="NaN"):
+        g.insert_scan([0.55, 0.55, 0.0], [0.5], [np.nan], 5.0)
+    with pytest.raises(ValueError, match="l_occ"):
+        g.insert_scan([0.55, 0.55, 0.0], [0.5], angles, 5.0, l_occ=np.inf)

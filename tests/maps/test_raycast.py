@@ -4,7 +4,12 @@ import numpy as np
 import pytest
 
 from pfslam.maps import cast_rays, free_square_index
-from pfslam.maps.raycast import AUTO_INDEX_MIN_RAYS
+from pfslam.maps.raycast import (
+    AUTO_INDEX_MIN_RAYS,
+    AUTO_RECT_INDEX_MIN_RAYS,
+    RECT_ASPECT,
+    free_rectangle_index,
+)
 
 
 def reference_ranges(occ, origin, res, poses, angles, max_range):
@@ -252,3 +257,72 @@ def test_ray_along_a_cell_face_never_goes_back_in_time():
     for index in (None, free_square_index(occ)):
         r = cast_rays(occ, (0.0, 0.0), 0.05, pose, [-np.pi / 2], 5.0, index=index)
         assert r[0, 0] == pytest.approx(0.75)
+
+
+def brute_rects(occ, q, aspect, long_x):
+    """Largest h with the free (aspect h x h) [long_x] or (h x aspect h) rectangle at the near corner."""
+    H, W = occ.shape
+    sx = -1 if q & 1 else 1
+    sy = -1 if q >> 1 else 1
+    out = np.zeros((H, W), int)
+    for iy in range(H):
+        for ix in range(W):
+            h = 0
+            while h < 255:
+                w_, h_ = (aspect * (h + 1), h + 1) if long_x else (h + 1, aspect * (h + 1))
+                xs = ix + sx * np.arange(w_)
+                ys = iy + sy * np.arange(h_)
+                inside = xs.min() >= 0 and ys.min() >= 0 and xs.max() < W and ys.max() < H
+                if not inside or occ[np.ix_(ys, xs)].any():
+                    break
+                h += 1
+            out[iy, ix] = h
+    return out
+
+
+def test_free_rectangle_index_known_answer():
+    rng = np.random.default_rng(8)
+    for trial in range(3):
+        H, W = rng.integers(6, 30, 2)
+        occ = rng.random((H, W)) < (0.03, 0.1, 0.25)[trial]
+        index = free_rectangle_index(occ)
+        assert index.shape == (12, H, W) and index.dtype == np.uint8
+        assert np.array_equal(index[:4], free_square_index(occ))
+        for q in range(4):
+            assert np.array_equal(index[4 + q], brute_rects(occ, q, RECT_ASPECT, True)), (trial, q)
+            assert np.array_equal(index[8 + q], brute_rects(occ, q, RECT_ASPECT, False)), (trial, q)
+    # an empty 300 x 2000 grid: limited by the border, capped at 255
+    e = free_rectangle_index(np.zeros((300, 2000), bool))
+    assert e[4, 0, 0] == 255 and e[8, 0, 0] == 300 // RECT_ASPECT and e[4, 299, 0] == 1
+    assert e[4, 0, 1999] == 0 and e[5, 0, 1999] == 255 and e[8, 0, 1999] == 1
+
+
+def test_rectangle_index_gives_identical_results():
+    # long free corridors (where the rectangles are used) with clutter, poses inside and outside,
+    # on lattice points with beams along axes and diagonals (ties) and at random
+    rng = np.random.default_rng(12)
+    occ = np.zeros((120, 300), dtype=bool)
+    occ[[0, 40, 41, 80, -1], :] = True
+    occ[:, [0, -1]] = True
+    occ[rng.random(occ.shape) < 0.004] = True
+    occ[40:42, 100:104] = occ[80, 200:203] = False  # doors
+    square, rect = free_square_index(occ), free_rectangle_index(occ)
+    ij = rng.integers(-2, 300, (60, 2))
+    lattice = np.column_stack([ij[:, 1] * 0.05, (ij[:, 0] % 122) * 0.05, rng.integers(-4, 4, 60) * np.pi / 4])
+    free = np.column_stack([rng.uniform(-1, 16, 60), rng.uniform(-1, 7, 60), rng.uniform(-4, 4, 60)])
+    for poses, angles in ((lattice, np.arange(-8, 8) * np.pi / 8), (free, rng.uniform(-np.pi, np.pi, 25))):
+        plain = cast_rays(occ, (0.0, 0.0), 0.05, poses, angles, 20.0)
+        assert np.array_equal(plain, cast_rays(occ, (0.0, 0.0), 0.05, poses, angles, 20.0, index=square))
+        assert np.array_equal(plain, cast_rays(occ, (0.0, 0.0), 0.05, poses, angles, 20.0, index=rect))
+    sub = free[:8]
+    assert np.allclose(plain[:8], reference_ranges(occ, (0.0, 0.0), 0.05, sub, angles, 20.0), atol=1e-9)
+    # calls large enough to build an index themselves give the same numbers
+    many = np.tile(free, (AUTO_RECT_INDEX_MIN_RAYS // (60 * 25) + 1, 1))
+    assert np.array_equal(cast_rays(occ, (0.0, 0.0), 0.05, many, angles, 20.0)[:60], plain)
+
+
+def test_index_shape_is_checked():
+    occ = np.zeros((3, 4), bool)
+    for bad in (np.zeros((12, 4, 3), np.uint8), np.zeros((8, 3, 4), np.uint8), np.zeros((12, 3, 4), np.int8)):
+        with pytest.raises(ValueError, match="index"):
+            cast_rays(occ, (0.0, 0.0), 0.1, np.zeros((1, 3)), np.zeros(2), 1.0, index=bad)

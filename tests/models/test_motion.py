@@ -19,7 +19,14 @@ from hypothesis import strategies as st
 from scipy import stats
 
 from pfslam.geometry import angle_diff, between, compose
-from pfslam.models.motion import OdometryMotionModel, VelocityMotionModel, compose_increment, decompose
+from pfslam.models.motion import (
+    OdometryMotionModel,
+    VelocityMotionModel,
+    _sm_word,
+    compose_increment,
+    decompose,
+    fast_standard_normal,
+)
 from pfslam.types import Odometry, VelocityCommand
 
 # --------------------------------------------------------------------------------------------
@@ -526,3 +533,54 @@ def test_velocity_property_mean_heading_and_normalization(v, w, dt):
     s2 = (var[1] + var[2]) * dt * dt
     mean_rot = np.arctan2(np.sin(rel[:, 2]).mean(), np.cos(rel[:, 2]).mean())
     assert abs(angle_diff(mean_rot, w * dt)) < 5 * np.sqrt(s2 / 4000) * np.exp(s2 / 2)
+
+
+# --------------------------------------------------------------------------------------------
+# the normals of OdometryMotionModel.sample
+
+
+def test_fast_standard_normal_is_standard_normal():
+    """10^6 draws (fixed seed): KS and chi-square (100 equiprobable bins) p-values above 1e-3; mean,
+    variance, third and fourth moments, the frequency beyond the ziggurat's base strip (|z| > r, the
+    tail algorithm) and beyond 4.5, and the lag-1 correlation within 5 standard errors of their
+    values under N(0, 1) (for a correct generator each check fails with probability < 1e-6)."""
+    n = 1_000_000
+    z = fast_standard_normal(np.random.default_rng(20), (n,))
+    assert stats.kstest(z, "norm").pvalue > 1e-3
+    counts, _ = np.histogram(z, stats.norm.ppf(np.linspace(0, 1, 101)))
+    assert stats.chisquare(counts).pvalue > 1e-3
+    assert abs(z.mean()) < 5 * np.sqrt(1 / n)
+    assert abs(z.var() - 1) < 5 * np.sqrt(2 / n)
+    assert abs(np.mean(z**3)) < 5 * np.sqrt(15 / n)
+    assert abs(np.mean(z**4) - 3) < 5 * np.sqrt(96 / n)
+    for c in (3.6541528853610088, 4.5):
+        p = 2 * stats.norm.sf(c)
+        assert abs(np.mean(np.abs(z) > c) - p) < 5 * np.sqrt(p / n), c
+    assert abs(np.corrcoef(z[:-1], z[1:])[0, 1]) < 5 / np.sqrt(n)
+
+
+def test_fast_standard_normal_is_reproducible_and_takes_one_draw():
+    assert int(_sm_word(np.uint64(0), np.uint64(0))) == 0xE220A8397B1DCDAF  # SplitMix64's first word
+    a = fast_standard_normal(np.random.default_rng(3), (4, 5000))
+    assert a.shape == (4, 5000)
+    assert np.array_equal(a, fast_standard_normal(np.random.default_rng(3), (4, 5000)))
+    # value k depends on k only: a shorter draw is a prefix (also across the internal blocks)
+    assert np.array_equal(fast_standard_normal(np.random.default_rng(3), (7001,)), a.ravel()[:7001])
+    assert not np.array_equal(a, fast_standard_normal(np.random.default_rng(4), (4, 5000)))
+    rng, ref = np.random.default_rng(9), np.random.default_rng(9)
+    fast_standard_normal(rng, (100,))
+    ref.integers(0, 2**64, dtype=np.uint64)
+    assert rng.bit_generator.state == ref.bit_generator.state
+    with pytest.raises(TypeError, match="Generator"):
+        fast_standard_normal(np.random.RandomState(0), (3,))
+
+
+def test_sample_is_apply_noise_of_the_documented_draw():
+    m = OdometryMotionModel((0.1, 0.01, 0.02, 0.03))
+    rng = np.random.default_rng(5)
+    poses = np.column_stack([rng.uniform(-5, 5, (1234, 2)), rng.uniform(-np.pi, np.pi, 1234)])
+    u = (np.array([0.2, 0.1, 0.3]), np.array([1.0, 0.6, 0.1]))
+    a = m.sample(poses, u, np.random.default_rng(11))
+    b = m.apply_noise(poses, u, fast_standard_normal(np.random.default_rng(11), (1234, 3)).T)
+    assert np.array_equal(a, b)
+    assert np.all((a[:, 2] >= -np.pi) & (a[:, 2] < np.pi))

@@ -67,7 +67,7 @@ def test_near_field_equals_brute_force(radius):
     none within the radius)."""
     rng = np.random.default_rng(3)
     m = TileMaps(1, 0.05, radius=radius, occ_thresh=0.4)
-    for k in range(25):
+    for _ in range(25):
         pose = np.array([[rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), rng.uniform(-3, 3)]])
         r, a = _scan_pose_rays(rng)
         m.insert(pose, r, a, rng.random(r.shape[0]) < 0.8)
@@ -158,9 +158,13 @@ def test_pool_and_tables_grow():
 
 @pytest.mark.parametrize(
     "kwargs",
-    [dict(n_particles=0, resolution=0.05), dict(n_particles=2, resolution=-1.0), dict(n_particles=2,
-     resolution=0.05, bits=3), dict(n_particles=2, resolution=0.05, radius=0),
-     dict(n_particles=2, resolution=0.05, occ_thresh=0.0)],  # fmt: skip
+    [
+        dict(n_particles=0, resolution=0.05),
+        dict(n_particles=2, resolution=-1.0),
+        dict(n_particles=2, resolution=0.05, bits=3),
+        dict(n_particles=2, resolution=0.05, radius=0),
+        dict(n_particles=2, resolution=0.05, occ_thresh=0.0),
+    ],  # fmt: skip
 )
 def test_bad_construction(kwargs):
     with pytest.raises(ValueError):

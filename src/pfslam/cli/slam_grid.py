@@ -90,7 +90,9 @@ def map_grid(prob, origin, resolution: float, occ_thresh: float):
     f = np.asarray(prob, dtype=np.float64)
     unknown = np.isnan(f)
     f = np.where(unknown, 0.0, f)
-    p = np.where(f < occ_thresh, 0.7 * f / occ_thresh, 0.7 + 0.3 * (f - occ_thresh) / max(1.0 - occ_thresh, 1e-9))
+    p = np.where(
+        f < occ_thresh, 0.7 * f / occ_thresh, 0.7 + 0.3 * (f - occ_thresh) / max(1.0 - occ_thresh, 1e-9)
+    )
     p = np.clip(p, 1e-3, 1 - 1e-3)
     lo = np.log(p / (1.0 - p)).astype(np.float32)
     lo[unknown] = 0.0
@@ -138,7 +140,9 @@ class _Animation:
         images = []
         for small, origin, r, traj, parts in self.frames:
             canvas = np.full((H, W), 128, np.uint8)
-            g = np.where(np.isnan(small), 128, np.clip(255 * (1 - np.nan_to_num(small) * 2.5), 0, 255)).astype(np.uint8)
+            g = np.where(
+                np.isnan(small), 128, np.clip(255 * (1 - np.nan_to_num(small) * 2.5), 0, 255)
+            ).astype(np.uint8)
             ox = int((origin[0] - x0) / res)
             oy = int((origin[1] - y0) / res)
             k = max(1, int(round(res / r)))
@@ -230,7 +234,9 @@ def run(args) -> int:
         peak_mb /= 1024.0
     summary = {
         "inputs": {"log": str(args.log), "data": str(args.data) if args.data else None},
-        "algorithm": "grid (Rao-Blackwellized PF, improved proposal)" if params.proposal == "improved" else "grid",
+        "algorithm": "grid (Rao-Blackwellized PF, improved proposal)"
+        if params.proposal == "improved"
+        else "grid",
         "seed": args.seed,
         "parameters": asdict(params),
         "interrupted": bool(interrupted),
@@ -264,7 +270,8 @@ def run(args) -> int:
     if not args.quiet:
         print(
             f"grid slam: {result.n_scans} scans, {result.n_updates} updates in {wall:.1f} s "
-            f"({summary['particle_updates_per_s'] or 0:.0f} particle-updates/s), peak {peak_mb:.0f} MB -> {out}",
+            f"({summary['particle_updates_per_s'] or 0:.0f} particle-updates/s), "
+            f"peak {peak_mb:.0f} MB -> {out}",
             file=sys.stderr,
         )
     if interrupted:

@@ -7,13 +7,14 @@ ROS map_server files ``load_map`` / ``save_map``, pictures ``save_png`` and ``La
 from .io import MapFormatError, load_map, save_map, save_png
 from .landmarks import LandmarkMap
 from .occupancy import OccupancyGrid
-from .raycast import cast_rays, free_square_index
+from .raycast import cast_rays, free_rectangle_index, free_square_index
 
 __all__ = [
     "LandmarkMap",
     "MapFormatError",
     "OccupancyGrid",
     "cast_rays",
+    "free_rectangle_index",
     "free_square_index",
     "load_map",
     "save_map",

@@ -17,7 +17,8 @@ along corridors, where a shallow ray would need many of them, so :func:`free_rec
 adds, for every cell and quadrant, the largest free rectangle ``4 h x h`` ("wide") and
 ``h x 4 h`` ("tall") anchored at the cell in the same way (dynamic programmes over runs of free
 cells).  A ray takes, at each cell, whichever of the square and the long rectangle along its
-major axis it leaves later; the simulator's office needs about 3 jumps per ray instead of 5.6.
+major axis it leaves later; in the simulator's office a ray then takes about 3.1 moves (the last
+one finds the occupied cell) instead of 5.6.
 
 Every decision compares ray parameters of cell faces computed the same way,
 ``t = (face - origin) / direction`` (never accumulated), and the cell a jump lands in is settled
@@ -263,7 +264,7 @@ def free_rectangle_index(occupied: ArrayLike) -> NDArray[np.uint8]:
         ``(ix, iy)`` at the near corner (all values in cells, capped at 255, 0 for occupied cells):
         ``index[q]`` is :func:`free_square_index`; ``index[4 + q]`` the largest ``h`` such that the
         ``A h x h`` rectangle (``A =`` :data:`RECT_ASPECT`, long along x) is free; ``index[8 + q]``
-        the same for the ``h x A h`` rectangle (long along y).  Building it costs about 10 ms for
+        the same for the ``h x A h`` rectangle (long along y).  Building it costs about 15 ms for
         an 800 x 600 grid (three times the square index); reuse it while the grid does not change.
     """
     return _build_rect_index(_free_u8(_check_grid(occupied)), RECT_ASPECT)
@@ -509,25 +510,18 @@ def _cast_kernel(flat, ps, wide_off, tall_off, A, H, W, ox, oy, res, poses, ca, 
                 tb = 0.0
                 sta = 0
                 stb = 0
-                while sta == 0 and stb == 0:
-                    ka = iya * W + ixa
-                    kb = iyb * W + ixb
-                    sta, ixa, iya, tmxa, tmya, ta = _advance(
-                        flat[basea + ka], flat[lbasea + ka], lxa, A, gx, gy, dxa, dya, pxa, pya, idxa, idya,
-                        tla, ixa, iya, tmxa, tmya, ta, e)
-                    stb, ixb, iyb, tmxb, tmyb, tb = _advance(
-                        flat[baseb + kb], flat[lbaseb + kb], lxb, A, gx, gy, dxb, dyb, pxb, pyb, idxb, idyb,
-                        tlb, ixb, iyb, tmxb, tmyb, tb, e)
-                while sta == 0:
-                    ka = iya * W + ixa
-                    sta, ixa, iya, tmxa, tmya, ta = _advance(
-                        flat[basea + ka], flat[lbasea + ka], lxa, A, gx, gy, dxa, dya, pxa, pya, idxa, idya,
-                        tla, ixa, iya, tmxa, tmya, ta, e)
-                while stb == 0:
-                    kb = iyb * W + ixb
-                    stb, ixb, iyb, tmxb, tmyb, tb = _advance(
-                        flat[baseb + kb], flat[lbaseb + kb], lxb, A, gx, gy, dxb, dyb, pxb, pyb, idxb, idyb,
-                        tlb, ixb, iyb, tmxb, tmyb, tb, e)
+                # (one loop for both, so that the step is compiled twice, not four times)
+                while sta == 0 or stb == 0:
+                    if sta == 0:
+                        ka = iya * W + ixa
+                        sta, ixa, iya, tmxa, tmya, ta = _advance(
+                            flat[basea + ka], flat[lbasea + ka], lxa, A, gx, gy, dxa, dya, pxa, pya, idxa,
+                            idya, tla, ixa, iya, tmxa, tmya, ta, e)
+                    if stb == 0:
+                        kb = iyb * W + ixb
+                        stb, ixb, iyb, tmxb, tmyb, tb = _advance(
+                            flat[baseb + kb], flat[lbaseb + kb], lxb, A, gx, gy, dxb, dyb, pxb, pyb, idxb,
+                            idyb, tlb, ixb, iyb, tmxb, tmyb, tb, e)
                 out[n, b] = ta * res if sta == 1 else max_range
                 out[n, b + 1] = tb * res if stb == 1 else max_range
                 b += 2

@@ -241,21 +241,226 @@ def _sinc(a: float) -> float:  # pragma: no cover - compiled
 
 
 # --------------------------------------------------------------------------------------------
+# fast standard normals: SplitMix64 words and a 256-layer ziggurat
+#
+# SplitMix64 (Steele, Lea & Flood, "Fast splittable pseudorandom number generators", OOPSLA 2014)
+# is counter-based: word k of the stream with key s is mix(s + (k + 1) gamma), so a block of words
+# is computed in one vectorized loop.  The ziggurat is Marsaglia & Tsang's ("The ziggurat method
+# for generating random variables", J. Stat. Softw. 5(8), 2000) with 256 layers, taking the layer
+# from the low 8 bits of a word and the signed uniform from its top 53 bits, so that the two are
+# independent (Doornik, "An improved ziggurat method to generate normal random samples", 2005).
+# A first try that is not accepted at once (about 1.5% of them) is completed -- edge test, tail
+# (Marsaglia 1964) or a new try -- with words of a second SplitMix64 stream, in the order of the
+# values, so the numbers do not depend on how the work is split into blocks.
+
+_SM_GAMMA = np.uint64(0x9E3779B97F4A7C15)
+_SM_SECOND = np.uint64(0x5851F42D4C957F2D)  # the second stream's key is mix(key ^ this)
+
+
+def _ziggurat_tables(n: int = 256, r: float = 3.6541528853610088, v: float = 4.92867323399e-3):
+    """Layer edges ``x (n + 1,)``, ``f(x) = exp(-x^2 / 2)`` at them, and ``x[i + 1] / x[i]``.
+
+    Layer 0 is the base strip of width ``v / f(r)`` (the rectangle under ``f(r)`` plus the tail
+    beyond ``r``); layer ``i >= 1`` is the rectangle of width ``x[i]`` between ``f(x[i])`` and
+    ``f(x[i + 1])``; all have area ``v`` (Marsaglia & Tsang's constants for 256 layers).
+    """
+    x = np.zeros(n + 1)
+    x[0] = v / math.exp(-0.5 * r * r)
+    x[1] = r
+    for i in range(1, n - 1):
+        x[i + 1] = math.sqrt(-2.0 * math.log(v / x[i] + math.exp(-0.5 * x[i] * x[i])))
+    f = np.exp(-0.5 * x * x)
+    k = x[1:] / x[:-1]
+    for a in (x, f, k):
+        a.flags.writeable = False
+    return x, f, k
+
+
+_ZIG_X, _ZIG_F, _ZIG_K = _ziggurat_tables()
+
+
+@njit(inline="always")
+def _sm_mix(z):  # pragma: no cover - compiled
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+@njit(inline="always")
+def _sm_word(key, k):  # pragma: no cover - compiled
+    return _sm_mix(key + (k + np.uint64(1)) * _SM_GAMMA)
+
+
+@njit(inline="always")
+def _signed_uniform(w):  # pragma: no cover - compiled
+    # (2 j + 1 - 2^53) / 2^53 for the top 53 bits j: exact, symmetric, in (-1, 1), never 0
+    return (2 * np.int64(w >> np.uint64(11)) + 1 - (1 << 53)) * 1.1102230246251565e-16
+
+
+@njit(inline="always")
+def _open_uniform(w):  # pragma: no cover - compiled
+    # (2 j + 1) / 2^53 for the top 52 bits j: exact, in (0, 1)
+    return (2 * np.int64(w >> np.uint64(12)) + 1) * 1.1102230246251565e-16
+
+
+@njit(cache=True)
+def _ziggurat_rest(i, u, key2, c2):  # pragma: no cover - compiled
+    """Complete a ziggurat draw whose first try (layer ``i``, signed uniform ``u``) missed the fast
+    path, with words ``c2, c2 + 1, ...`` of the stream ``key2``.  Returns ``(z, c2)``."""
+    while True:
+        if i == 0:  # beyond r: Marsaglia's tail method
+            r = _ZIG_X[1]
+            while True:
+                a = _open_uniform(_sm_word(key2, c2))
+                b = _open_uniform(_sm_word(key2, c2 + np.uint64(1)))
+                c2 += np.uint64(2)
+                x = -math.log(a) / r
+                if -2.0 * math.log(b) > x * x:
+                    return (r + x if u > 0.0 else -r - x), c2
+        x = u * _ZIG_X[i]
+        y = _ZIG_F[i] + _open_uniform(_sm_word(key2, c2)) * (_ZIG_F[i + 1] - _ZIG_F[i])
+        c2 += np.uint64(1)
+        if y < math.exp(-0.5 * x * x):
+            return x, c2
+        w = _sm_word(key2, c2)  # rejected: a new try
+        c2 += np.uint64(1)
+        i = np.intp(w & np.uint64(255))
+        u = _signed_uniform(w)
+        if abs(u) < _ZIG_K[i]:
+            return u * _ZIG_X[i], c2
+
+
+@njit(inline="always")
+def _ziggurat_block(key, k0, m, z):  # pragma: no cover - compiled
+    """``z[:m]`` = fast-path values of words ``k0 .. k0 + m - 1`` of the stream ``key``, NaN where
+    the first try is not accepted at once (a vectorized loop; :func:`_ziggurat_fix` completes them)."""
+    for k in range(m):
+        w = _sm_word(key, k0 + np.uint64(k))
+        i = np.intp(w & np.uint64(255))
+        u = _signed_uniform(w)
+        z[k] = u * _ZIG_X[i] if abs(u) < _ZIG_K[i] else math.nan
+
+
+@njit(inline="always")
+def _ziggurat_fix(key, k, key2, c2):  # pragma: no cover - compiled
+    # the draw of word k of the stream key, completed from the second stream: returns (z, c2)
+    w = _sm_word(key, k)
+    return _ziggurat_rest(np.intp(w & np.uint64(255)), _signed_uniform(w), key2, c2)
+
+
+@njit(cache=True)
+def _fill_fast_normal(key, out):  # pragma: no cover - compiled
+    """Fill ``out`` (1-D) with the normals of :func:`fast_standard_normal` for ``key``."""
+    n = out.shape[0]
+    key2 = _sm_mix(key ^ _SM_SECOND)
+    c2 = np.uint64(0)
+    blk = 1536
+    for k0 in range(0, n, blk):
+        m = min(blk, n - k0)
+        z = out[k0:k0 + m]
+        _ziggurat_block(key, np.uint64(k0), m, z)
+        for k in range(m):
+            if z[k] != z[k]:
+                z[k], c2 = _ziggurat_fix(key, np.uint64(k0 + k), key2, c2)
+
+
+def _normal_key(rng: np.random.Generator) -> np.uint64:
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng: expected a numpy.random.Generator, got {type(rng).__name__}")
+    return np.uint64(rng.integers(0, 2**64, dtype=np.uint64))
+
+
+def fast_standard_normal(rng: np.random.Generator, shape: tuple[int, ...]) -> Array:
+    """Standard normal draws, seeded by one draw of ``rng`` (4x faster than ``rng.standard_normal``).
+
+    Draws ``key = rng.integers(0, 2**64, dtype=np.uint64)`` (``rng`` advances by that one draw), then
+    fills the array in C order: value ``k`` is a 256-layer ziggurat draw (Marsaglia & Tsang 2000)
+    from word ``k`` of the SplitMix64 stream with state ``key``, completed when needed from a
+    second SplitMix64 stream (see the comment above the implementation).  The same state of ``rng``
+    gives the same numbers, bit for bit, on every machine; they are not those of
+    ``rng.standard_normal``.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+    shape : tuple of int
+
+    Returns
+    -------
+    ndarray of float64, shape ``shape``
+    """
+    key = _normal_key(rng)
+    out = np.empty(shape, dtype=np.float64)
+    _fill_fast_normal(key, out.reshape(-1))
+    return out
+
+
+# --------------------------------------------------------------------------------------------
 # odometry model
+
+_ODO_BLOCK = 256  # particles per block of the sampling kernel (its buffers stay in the L1 cache)
+_NO_NOISE = np.zeros((3, 0))  # the ``noise`` argument of _odometry_kernel when it draws
 
 
 @njit(cache=True, fastmath=_FASTMATH)
-def _odometry_kernel(poses, d, std, noise, out):  # pragma: no cover - compiled
+def _odometry_kernel(poses, d, std, noise, key, draw, out):  # pragma: no cover - compiled
+    """Move ``poses (N, 3)`` by ``d + std * z`` into ``out``.
+
+    ``z`` for particle ``i`` is ``noise[:, i]`` (``draw`` False), or the normals ``3 i .. 3 i + 2``
+    of :func:`fast_standard_normal` for ``key`` (``draw`` True: generated here, block by block).
+    Both ways run the same arithmetic, so ``sample`` equals ``apply_noise`` of those normals bit
+    for bit.  Per block: the normals (a vectorized loop, then the few slow draws in order), the
+    headings and translations (scalar: the poses are interleaved), sine, cosine and wrapping
+    (vectorized), and the new poses.
+    """
     n = poses.shape[0]
-    for i in range(n):
-        r1 = d[0] + std[0] * noise[0, i]
-        t = d[1] + std[1] * noise[1, i]
-        r2 = d[2] + std[2] * noise[2, i]
-        h = poses[i, 2] + r1
-        sn, cs = _sincos(h)
-        out[i, 0] = poses[i, 0] + t * cs
-        out[i, 1] = poses[i, 1] + t * sn
-        out[i, 2] = _wrap(h + r2)
+    BL = _ODO_BLOCK
+    z = np.empty(3 * BL)
+    hb = np.empty(BL)
+    tb = np.empty(BL)
+    rb = np.empty(BL)
+    sb = np.empty(BL)
+    cb = np.empty(BL)
+    wb = np.empty(BL)
+    d0, d1, d2 = d[0], d[1], d[2]
+    s0, s1, s2 = std[0], std[1], std[2]
+    key2 = _sm_mix(key ^ _SM_SECOND)
+    c2 = np.uint64(0)
+    for i0 in range(0, n, BL):
+        m = min(BL, n - i0)
+        if draw:
+            _ziggurat_block(key, np.uint64(3 * i0), 3 * m, z)
+        else:
+            for j in range(m):
+                z[3 * j] = noise[0, i0 + j]
+                z[3 * j + 1] = noise[1, i0 + j]
+                z[3 * j + 2] = noise[2, i0 + j]
+        for j in range(m):
+            z0 = z[3 * j]
+            z1 = z[3 * j + 1]
+            z2 = z[3 * j + 2]
+            if draw and (z0 != z0 or z1 != z1 or z2 != z2):
+                for c in range(3):
+                    k = 3 * j + c
+                    if z[k] != z[k]:
+                        z[k], c2 = _ziggurat_fix(key, np.uint64(3 * i0 + k), key2, c2)
+                z0 = z[3 * j]
+                z1 = z[3 * j + 1]
+                z2 = z[3 * j + 2]
+            hb[j] = poses[i0 + j, 2] + (d0 + s0 * z0)
+            tb[j] = d1 + s1 * z1
+            rb[j] = d2 + s2 * z2
+        for j in range(m):
+            sn, cs = _sincos(hb[j])
+            sb[j] = sn
+            cb[j] = cs
+            wb[j] = _wrap(hb[j] + rb[j])
+        for j in range(m):
+            i = i0 + j
+            out[i, 0] = poses[i, 0] + tb[j] * cb[j]
+            out[i, 1] = poses[i, 1] + tb[j] * sb[j]
+            out[i, 2] = wb[j]
+    return out
 
 
 @njit(cache=True)
@@ -269,7 +474,11 @@ def _fill_standard_normal(rng, out):  # pragma: no cover - compiled
 
 
 def standard_normal(rng: np.random.Generator, shape: tuple[int, ...]) -> Array:
-    """``rng.standard_normal(shape)`` (same numbers, same state afterwards), drawn in a numba kernel."""
+    """``rng.standard_normal(shape)`` (same numbers, same state afterwards), drawn in a numba kernel.
+
+    :func:`fast_standard_normal` is faster still, with other numbers (it is what
+    :meth:`OdometryMotionModel.sample` draws).
+    """
     if not isinstance(rng, np.random.Generator):
         raise TypeError(f"rng: expected a numpy.random.Generator, got {type(rng).__name__}")
     out = np.empty(shape, dtype=np.float64)
@@ -366,10 +575,8 @@ class OdometryMotionModel:
         z = np.ascontiguousarray(noise, dtype=np.float64)
         if z.shape != (3, p.shape[0]):
             raise ValueError(f"noise: expected shape (3, {p.shape[0]}), got {z.shape}")
-        d = self.decompose(u)
-        std = np.sqrt(self.features(d) @ np.asarray(self.alpha) + self.min_var)
         out = np.empty_like(p)
-        _odometry_kernel(p, d, std, z, out)
+        _odometry_kernel(p, *self._increment_and_std(u), z, np.uint64(0), False, out)
         return out
 
     def sample(self, poses: ArrayLike, u: Any, rng: np.random.Generator) -> Array:
@@ -382,15 +589,25 @@ class OdometryMotionModel:
         u : control
             Odometry pair or increment (see class notes).
         rng : numpy.random.Generator
-            Source of the ``(3, N)`` standard normals (drawn as ``rng.standard_normal((3, N))``
-            would draw them: ``sample`` equals ``apply_noise`` of that draw bit for bit).
+            Source of the noise: ``sample`` takes one draw from it and equals, bit for bit,
+            ``apply_noise(poses, u, fast_standard_normal(rng, (N, 3)).T)`` (the normals of particle
+            ``i`` are values ``3 i, 3 i + 1, 3 i + 2`` of :func:`fast_standard_normal`), drawn
+            inside the kernel without a ``(3, N)`` array.
 
         Returns
         -------
         ndarray, shape (N, 3)
         """
-        n = _as_poses(poses, "poses").shape[0]
-        return self.apply_noise(poses, u, standard_normal(rng, (3, n)))
+        p = np.ascontiguousarray(_as_poses(poses, "poses"))
+        d, std = self._increment_and_std(u)
+        key = _normal_key(rng)
+        out = np.empty_like(p)
+        _odometry_kernel(p, d, std, _NO_NOISE, key, True, out)
+        return out
+
+    def _increment_and_std(self, u: Any) -> tuple[Array, Array]:
+        d = self.decompose(u)
+        return d, np.sqrt(self.features(d) @ np.asarray(self.alpha) + self.min_var)
 
     # -- density ------------------------------------------------------------------------------
 

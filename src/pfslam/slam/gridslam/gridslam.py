@@ -10,16 +10,18 @@ robot moved ``linearUpdate`` metres or turned ``angularUpdate`` radians since th
 
 1. predict every particle by the odometry increment since the last update;
 2. draw its new pose from the **improved proposal** (:mod:`.scanmatch`): scan-match the scan against
-   the particle's own map from the prediction, fit a Gaussian to likelihood x motion prior on a small
-   lattice round the match, sample from it and multiply the weight by its normaliser -- or, with
-   ``proposal="odometry"``, sample the motion model and weight by the likelihood;
+   the particle's own map from the prediction (corrected by the odometry error a wide search of the
+   best particle found, ``searchAngle``), fit a Gaussian to likelihood x motion prior from a few
+   sample points round the match, sample from it and multiply the weight by its normaliser -- or,
+   with ``proposal="odometry"``, sample the motion model and weight by the likelihood;
 3. insert the scan into each particle's map (:class:`.tiles.TileMaps`: copy-on-write tiles, so
    particles share what they have in common);
 4. resample (systematic) only when the effective sample size drops below ``resampleThreshold * N``
    (selective resampling, sec. V of the paper).
 
 Scans between updates are not processed; their poses are chained by odometry from the last corrected
-pose of the chosen particle (``docs/design.md``, "Files").  Trajectories are kept as a tree of nodes
+pose of the chosen particle (``docs/design.md``, "Files"), or, with ``refine_between``, matched at the
+end against that particle's map from those chained poses.  Trajectories are kept as a tree of nodes
 (GMapping's ``TNode``): every update adds one node per particle pointing at its parent, so the path of
 any particle, with all its resampling history, is read back at the end.
 
@@ -53,7 +55,6 @@ from pfslam.types import LaserScan
 
 from .scanmatch import (
     INFO_FAILED,
-    INFO_INLIERS,
     _propose_many,
     _search,
     beam_tables,
@@ -103,7 +104,8 @@ class GridSLAMParams:
     kernelSize : int
         Radius, in cells, within which a beam end point finds its corresponding occupied cell (the
         ``near`` field of :mod:`.tiles`); GMapping searches a ``(2 kernelSize + 1)^2`` window, 1 by
-        default, a 5 cm basin.  4 (20 cm) here: a wider basin costs nothing per look-up.
+        default, a 5 cm basin.  4 (20 cm) here: the field is kept up to date at insertion, so the
+        radius costs time there (about its square per new occupied cell), not per look-up.
     lstep, astep : float
         Steps of the wide search (m, rad): rotations ``astep / 2`` apart within ``searchAngle``, the guide
         particle's translations ``2 lstep`` apart (0.05, 0.05).
@@ -148,6 +150,9 @@ class GridSLAMParams:
         Where the improved proposal evaluates its target around the match: the 6 nodes of the cubature
         rule or the 27 of the Gauss-Hermite rule, placed by the Laplace approximation (see
         :func:`.scanmatch.proposal_gaussian`).
+    normals : bool
+        Point-to-line distances for end points with a surface normal (False: point to point, as
+        GMapping; see :mod:`.scanmatch`).
     resampler : str
         Name of a resampler of :mod:`pfslam.filters.resampling` ("systematic").
     best : {"weight", "cumulative"}
@@ -188,7 +193,7 @@ class GridSLAMParams:
     occ_thresh: float = 0.25
     proposal: str = "improved"
     proposal_rule: str = "cubature"
-    proposal_scale: float = 1.0
+    normals: bool = False
     resampler: str = "systematic"
     best: str = "cumulative"
     refine_between: bool = False
@@ -226,7 +231,9 @@ class GridSLAMParams:
         if not isinstance(self.temporalUpdate, int | float) or math.isnan(self.temporalUpdate):
             raise ValueError(f"GridSLAMParams.temporalUpdate: expected a number, got {self.temporalUpdate!r}")
         if not 0.0 <= self.resampleThreshold <= 1.0:
-            raise ValueError(f"GridSLAMParams.resampleThreshold: expected [0, 1], got {self.resampleThreshold!r}")
+            raise ValueError(
+                f"GridSLAMParams.resampleThreshold: expected [0, 1], got {self.resampleThreshold!r}"
+            )
         if not 0.0 <= self.minimumScore <= 1.0:
             raise ValueError(f"GridSLAMParams.minimumScore: expected [0, 1], got {self.minimumScore!r}")
         if not 0.0 < self.outlier < 1.0:
@@ -234,7 +241,9 @@ class GridSLAMParams:
         if not 0.0 < self.occ_thresh <= 1.0:
             raise ValueError(f"GridSLAMParams.occ_thresh: expected (0, 1], got {self.occ_thresh!r}")
         if self.proposal not in _PROPOSALS:
-            raise ValueError(f"GridSLAMParams.proposal: expected one of {sorted(_PROPOSALS)}, got {self.proposal!r}")
+            raise ValueError(
+                f"GridSLAMParams.proposal: expected one of {sorted(_PROPOSALS)}, got {self.proposal!r}"
+            )
         if self.proposal_rule not in ("cubature", "hermite"):
             raise ValueError(
                 f"GridSLAMParams.proposal_rule: expected 'cubature' or 'hermite', got {self.proposal_rule!r}"
@@ -299,10 +308,14 @@ class PreparedScan:
 
 
 def prepare_scan(scan: LaserScan, params: GridSLAMParams) -> PreparedScan:
-    """Split a scan into matching points (with normals) and the beams to insert (see :class:`PreparedScan`)."""
+    """Split a scan into matching points (and normals) and the beams to insert (:class:`PreparedScan`)."""
     r = np.asarray(scan.ranges, dtype=np.float64)
     a = np.asarray(scan.angles, dtype=np.float64)
-    mr = float(scan.max_range) if params.maxRange is None else min(float(params.maxRange), float(scan.max_range))
+    mr = (
+        float(scan.max_range)
+        if params.maxRange is None
+        else min(float(params.maxRange), float(scan.max_range))
+    )
     ok = np.isfinite(r) & (r > 0.01)
     r = np.where(ok, r, mr)
     hit = (r < mr) & (r < params.maxUrange) & ok
@@ -314,10 +327,12 @@ def prepare_scan(scan: LaserScan, params: GridSLAMParams) -> PreparedScan:
     lx = r[idx] * np.cos(a[idx])
     ly = r[idx] * np.sin(a[idx])
     pts_l = np.stack([lx, ly], axis=1)
-    nl = scan_normals(pts_l) if idx.size else np.zeros((0, 2))
+    nl = scan_normals(pts_l) if (idx.size and params.normals) else np.zeros((idx.size, 2))
     sel = slice(None, None, params.lskip + 1)
     pts_l, nl = pts_l[sel], nl[sel]
-    pts = np.stack([off[0] + c * pts_l[:, 0] - s * pts_l[:, 1], off[1] + s * pts_l[:, 0] + c * pts_l[:, 1]], axis=1)
+    pts = np.stack(
+        [off[0] + c * pts_l[:, 0] - s * pts_l[:, 1], off[1] + s * pts_l[:, 0] + c * pts_l[:, 1]], axis=1
+    )
     nrm = np.stack([c * nl[:, 0] - s * nl[:, 1], s * nl[:, 0] + c * nl[:, 1]], axis=1)
     return PreparedScan(
         points=np.ascontiguousarray(pts),
@@ -398,7 +413,9 @@ class GridSLAM:
     :attr:`log_weights` return copies.
     """
 
-    def __init__(self, params: GridSLAMParams | None = None, *, initial_pose: ArrayLike | None = None) -> None:
+    def __init__(
+        self, params: GridSLAMParams | None = None, *, initial_pose: ArrayLike | None = None
+    ) -> None:
         self.params = GridSLAMParams() if params is None else params
         if not isinstance(self.params, GridSLAMParams):
             raise ValueError(f"params: expected a GridSLAMParams, got {type(self.params).__name__}")
@@ -574,8 +591,9 @@ class GridSLAM:
         _propose_many(
             m.table, m.tx0, m.ty0, m.bits, m.inv_res, m.resolution, m.cells, prep.points, prep.normals, pred,
             std, z, _PROPOSALS[p.proposal], self._sigmas, p.lsigma, self._ell_t, self._w_t,
-            math.log(p.outlier), 1.0 / p.pgain, 1.0 / p.ogain, p.iterations, min_in, n_rot, 0.5 * p.astep, guide, n_rot,
-            1, 2.0 * p.lstep, self._gh_u, self._gh_logw, p.proposal_scale, new, inc, self._info,
+            math.log(p.outlier), 1.0 / p.pgain, 1.0 / p.ogain, p.iterations, min_in, n_rot, 0.5 * p.astep,
+            guide, n_rot,
+            1, 2.0 * p.lstep, self._gh_u, self._gh_logw, new, inc, self._info,
         )  # fmt: skip
         t2 = time.perf_counter()
         self.timings["scan_matching"] += t2 - t1
@@ -685,7 +703,8 @@ class GridSLAM:
             x0 = out[k].copy()
             x, _o, _ll, n_in, _ev = _search(
                 x0, prep.points, prep.normals, m.table, particle, m.tx0, m.ty0, m.bits, m.inv_res,
-                m.resolution, m.cells, self._sigmas, self._ell_t, self._w_t, math.log(p.outlier), 1.0 / p.pgain,
+                m.resolution, m.cells, self._sigmas, self._ell_t, self._w_t, math.log(p.outlier),
+                1.0 / p.pgain,
                 x0, info, True, p.iterations, n_rot, 0.5 * p.astep, 1, 2.0 * p.lstep, 3,
             )  # fmt: skip
             if n_in >= p.minimumScore * prep.points.shape[0]:
@@ -713,7 +732,9 @@ class GridSLAM:
             interrupted=bool(interrupted),
         )
 
-    def map_probability(self, particle: int | None = None) -> tuple[NDArray[np.float32], tuple[float, float], float]:
+    def map_probability(
+        self, particle: int | None = None
+    ) -> tuple[NDArray[np.float32], tuple[float, float], float]:
         """Occupancy frequency ``(H, W)`` (NaN unknown) of a particle's map (default the best), the world
         position of the outer corner of cell ``[0, 0]`` and the resolution."""
         if particle is None:

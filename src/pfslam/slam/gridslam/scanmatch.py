@@ -2,38 +2,46 @@
 
 Observation model
     An end-point ("likelihood field") model (Thrun et al., *Probabilistic Robotics*, sec. 6.4) in the
-    form GMapping uses: every beam end point ``p_b`` is paired with the mean hit point ``m_b`` of the
-    occupied cell nearest to it (the map's ``near`` field, :mod:`.tiles`), and scores
+    form GMapping uses: every beam end point ``p_b`` is paired with a mean hit point ``m_b`` of the map
+    -- that of the occupied cell nearest to ``p_b``'s cell (the map's ``near`` field, :mod:`.tiles`), or
+    of one of its 8 occupied neighbours if that one is closer to ``p_b`` -- and scores
 
-    .. math::  \\ell_b = \\log\\big((1-\\alpha)\\, e^{-d_b^2 / 2 s^2} + \\alpha\\big),
+    .. math::  \\ell_b = \\log\big((1-\alpha)\\, e^{-d_b^2 / 2 s^2} + \alpha\big),
 
     ``alpha`` the weight of unexplained readings (no occupied cell within the field radius, unknown
-    space, people).  ``d_b`` is the point-to-line distance ``n_b^T (p_b - m_b)`` when the scan gives the
-    end point a surface normal ``n_b`` (a line fitted to its neighbours, :func:`scan_normals`), else the
-    point-to-point distance: along a wall the mean hit points sit one cell apart, and a point-to-point
-    distance would pin the pose to the cell lattice.  The scan's log-likelihood is ``sum_b ell_b``;
-    divided by ``ogain`` (beams are not independent) it is the tempered likelihood that both the
-    proposal and the weights use.
+    space, people).  ``d_b = |p_b - m_b|`` (point to point, as GMapping); optionally (``normals``) the
+    point-to-line distance ``n_b^T (p_b - m_b)`` for end points to which the scan gives a surface normal
+    ``n_b`` (a line fitted to their neighbours, :func:`scan_normals`).  The point-to-line metric ignores
+    where along a wall a point lies; on the logs measured that lets the pose drift along corridors,
+    where the point-to-point metric keeps it, so it is not the default.  The scan's log-likelihood is
+    ``L = sum_b ell_b`` (tabulated in ``d^2 / 2 s^2``, :func:`beam_tables`).
 
 Scan matcher
     A Gauss-Newton / Levenberg-Marquardt maximisation (iteratively reweighted least squares with the
-    responsibilities of the mixture above) of the tempered log-likelihood plus the log motion prior,
-    from the odometry prediction, with correspondences re-read from the ``near`` field at every
-    iteration (ICP-like, Censi's PL-ICP metric).  The kernel width anneals over ``levels`` from
-    ``2**(levels-1) * sigma`` to ``sigma`` so that the basin reaches the field radius.  If too few beams
-    agree with the map at the end, the matcher restarts from the best of a small lattice of offsets
-    (``lstep``, ``astep``) around the prediction.  Gauss-Newton needs one map look-up per beam and
-    iteration (GMapping's hill climbing evaluates a 3x3 window per beam for each of 6 moves per step),
-    and it converges in a handful of iterations; its result is a local optimum, as GMapping's.
+    responsibilities of the mixture above) of ``L`` plus the log motion prior, from the odometry
+    prediction, with correspondences re-read from the map at every iteration (ICP-like).  The kernel
+    width anneals over ``levels`` from ``2**(levels-1) * sigma`` to ``sigma`` so that the basin reaches
+    the field radius.  If too few beams agree with the map at the end, the matcher also starts from the
+    best of a fan of rotations (:func:`_search`) and keeps the better result.  Gauss-Newton needs one
+    near-field look-up per beam and iteration (GMapping's hill climbing evaluates a 3x3 window per beam
+    for each of 6 trial moves per step) and converges in a handful of iterations; like GMapping's
+    matcher it finds a local optimum.  Why not a correlative / branch-and-bound matcher: their cost
+    is per candidate pose (thousands), paid by every particle at every update; the particles' own
+    predictions are good to a few centimetres once the shared odometry error is removed (see
+    :func:`_propose_many`), which is what a local matcher needs.
 
 Improved proposal (Grisetti, Stachniss & Burgard, IEEE T-RO 23(1), 2007, sec. IV, eqs. 9-18)
-    Around the match ``x^`` the tempered likelihood times the motion prior is evaluated at ``K`` points
-    (GMapping's ``llsamplerange/llsamplestep/lasamplerange/lasamplestep`` lattice, 27 points), their
-    weighted mean and covariance give the Gaussian the new pose is drawn from (eqs. 14-15), and the
-    particle's weight is multiplied by the normalizer ``eta = sum_j p(z | m, x_j) p(x_j | x_{t-1}, u)``
-    (eq. 18) times the lattice cell volume, an estimate of ``p(z_t | m, x_{t-1}, u)``.  If the match
-    fails (few beams agree), the pose is drawn from the motion prior and weighted by the likelihood
-    there, the standard proposal (eq. 6 of the paper).
+    The target is ``f(x) = L(x)^{1/pgain} p(x | x_{t-1}, u)``.  At the match ``x^`` its Laplace
+    approximation ``N(x^, H^-1)`` (``H`` the Gauss-Newton negative Hessian) places ``K`` sample points
+    (the 6 nodes of the cubature rule, or the 27 of the Gauss-Hermite rule, :func:`hermite_nodes`);
+    ``f`` evaluated there gives, by importance-weighted quadrature, the mean and covariance of the
+    Gaussian the new pose is drawn from (eqs. 14-15) and the normaliser ``eta ~ int f`` (eq. 18), an
+    estimate of ``p(z_t | m, x_{t-1}, u)`` that multiplies the particle's weight
+    (:func:`proposal_gaussian`).  Where the scan constrains the pose the Gaussian is as narrow as the
+    scan allows; along directions it does not constrain (a corridor) it is as wide as the motion model,
+    which is what keeps the particles diverse for closing loops.  If the match fails (few beams agree),
+    the pose is drawn from the motion prior and weighted by the likelihood there, the standard proposal
+    (eq. 6 of the paper).
 
 All kernels are pure (numba); normal deviates are drawn by the caller.
 """
@@ -72,7 +80,12 @@ INFO_INLIERS, INFO_ITERS, INFO_FAILED, INFO_LOGLIK = 0, 1, 2, 3
 
 
 def scan_normals(
-    points: ArrayLike, *, window: int = 2, max_gap: float = 0.3, max_ratio: float = 0.1, max_resid: float = 0.025
+    points: ArrayLike,
+    *,
+    window: int = 2,
+    max_gap: float = 0.3,
+    max_ratio: float = 0.1,
+    max_resid: float = 0.025,
 ) -> Array:
     """Surface normals of the end points of one scan, from a line fitted to their neighbours.
 
@@ -222,8 +235,29 @@ def _corr(wx, wy, table, p, tx0, ty0, bits, inv_res, res, cells):  # pragma: no 
 
 
 @njit(cache=True, error_model="numpy")
-def _eval(x, y, th, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, inv2s2, ell_t, w_t, log_a,
-          want, H, g, corr):  # pragma: no cover - compiled
+def _eval(
+    x,
+    y,
+    th,
+    pts,
+    nrm,
+    table,
+    p,
+    tx0,
+    ty0,
+    bits,
+    inv_res,
+    res,
+    cells,
+    inv2s2,
+    ell_t,
+    w_t,
+    log_a,
+    want,
+    H,
+    g,
+    corr,
+):  # pragma: no cover - compiled
     """Log-likelihood ``sum_b ell_b`` of robot pose ``(x, y, th)``; with ``want`` also the Gauss-Newton
     sums ``H = sum w J^T J`` and ``g = sum w J^T e`` (``e`` the residuals, ``w`` the responsibilities).
 
@@ -271,6 +305,32 @@ def _eval(x, y, th, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, inv
                         mx = (cx + 0.5 + (mv >> 8) * INV_MEAN_SCALE) * res
                         my = (cy + 0.5 + (((mv & 0xFF) ^ 0x80) - 0x80) * INV_MEAN_SCALE) * res
                         found = True
+                        # the nearest mean hit point among the occupied neighbours of that cell
+                        # (occupied cells are their own nearest: near == 0)
+                        best = (wx - mx) * (wx - mx) + (wy - my) * (wy - my)
+                        for ny_ in range(cy - 1, cy + 2):
+                            for nx_ in range(cx - 1, cx + 2):
+                                if nx_ == cx and ny_ == cy:
+                                    continue
+                                t3 = t
+                                if (nx_ >> bits) != (cx >> bits) or (ny_ >> bits) != (cy >> bits):
+                                    ty3 = (ny_ >> bits) - ty0
+                                    tx3 = (nx_ >> bits) - tx0
+                                    if ty3 < 0 or tx3 < 0 or ty3 >= table.shape[1] or tx3 >= table.shape[2]:
+                                        continue
+                                    t3 = table[p, ty3, tx3]
+                                    if t3 < 0:
+                                        continue
+                                if cells[t3, ny_ & msk, nx_ & msk, NEAR] != 0:
+                                    continue
+                                mv = np.int64(cells[t3, ny_ & msk, nx_ & msk, MEAN])
+                                qx = (nx_ + 0.5 + (mv >> 8) * INV_MEAN_SCALE) * res
+                                qy = (ny_ + 0.5 + (((mv & 0xFF) ^ 0x80) - 0x80) * INV_MEAN_SCALE) * res
+                                dd = (wx - qx) * (wx - qx) + (wy - qy) * (wy - qy)
+                                if dd < best:
+                                    best = dd
+                                    mx = qx
+                                    my = qy
             if store:
                 corr[b, 0] = 1.0 if found else 0.0
                 corr[b, 1] = mx
@@ -393,12 +453,56 @@ def _solve3(A, b, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True, error_model="numpy")
-def _objective(x, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, inv2s2, ell_t, w_t, log_a,
-               gain, mu, info, use_prior, want, H, g, corr):  # pragma: no cover - compiled
+def _objective(
+    x,
+    pts,
+    nrm,
+    table,
+    p,
+    tx0,
+    ty0,
+    bits,
+    inv_res,
+    res,
+    cells,
+    inv2s2,
+    ell_t,
+    w_t,
+    log_a,
+    gain,
+    mu,
+    info,
+    use_prior,
+    want,
+    H,
+    g,
+    corr,
+):  # pragma: no cover - compiled
     """``gain * loglik + log prior`` at ``x``; with ``want``: ``H`` (negative Hessian, GN) and ``g``
     (gradient) of it.  Returns ``(objective, loglik, inliers)``."""
-    ll, n_in = _eval(x[0], x[1], x[2], pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, inv2s2,
-                     ell_t, w_t, log_a, want, H, g, corr)
+    ll, n_in = _eval(
+        x[0],
+        x[1],
+        x[2],
+        pts,
+        nrm,
+        table,
+        p,
+        tx0,
+        ty0,
+        bits,
+        inv_res,
+        res,
+        cells,
+        inv2s2,
+        ell_t,
+        w_t,
+        log_a,
+        want,
+        H,
+        g,
+        corr,
+    )
     obj = gain * ll
     if want:
         k = 2.0 * inv2s2 * gain  # d ell_b / d e = -w e / s^2
@@ -412,8 +516,30 @@ def _objective(x, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, inv2s
 
 
 @njit(cache=True, error_model="numpy")
-def _gn(x, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, sigmas, ell_t, w_t, log_a, gain, mu, info,
-        use_prior, max_iter, max_step, max_rot):  # pragma: no cover - compiled
+def _gn(
+    x,
+    pts,
+    nrm,
+    table,
+    p,
+    tx0,
+    ty0,
+    bits,
+    inv_res,
+    res,
+    cells,
+    sigmas,
+    ell_t,
+    w_t,
+    log_a,
+    gain,
+    mu,
+    info,
+    use_prior,
+    max_iter,
+    max_step,
+    max_rot,
+):  # pragma: no cover - compiled
     """Levenberg-Marquardt from ``x`` with the kernel widths ``sigmas`` (coarse to fine).  Returns the
     pose ``(3,)``, the objective, the log-likelihood and inliers at the last width, and the iterations."""
     H = np.zeros((3, 3))
@@ -431,8 +557,31 @@ def _gn(x, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, sigmas, ell_
     n_in = 0
     for level in range(sigmas.shape[0]):
         inv2s2 = 0.5 / (sigmas[level] * sigmas[level])
-        obj, ll, n_in = _objective(x, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, inv2s2, ell_t, w_t,
-                                   log_a, gain, mu, info, use_prior, True, H, g, nocorr)
+        obj, ll, n_in = _objective(
+            x,
+            pts,
+            nrm,
+            table,
+            p,
+            tx0,
+            ty0,
+            bits,
+            inv_res,
+            res,
+            cells,
+            inv2s2,
+            ell_t,
+            w_t,
+            log_a,
+            gain,
+            mu,
+            info,
+            use_prior,
+            True,
+            H,
+            g,
+            nocorr,
+        )
         lam = 1e-4
         for _ in range(max_iter):
             iters += 1
@@ -452,8 +601,31 @@ def _gn(x, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, sigmas, ell_
             for i in range(3):
                 xn[i] = x[i] + sc * d[i]
             xn[2] = _wrap(xn[2])
-            on, lln, nin = _objective(xn, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, inv2s2, ell_t,
-                                      w_t, log_a, gain, mu, info, use_prior, True, Hn, gn, nocorr)
+            on, lln, nin = _objective(
+                xn,
+                pts,
+                nrm,
+                table,
+                p,
+                tx0,
+                ty0,
+                bits,
+                inv_res,
+                res,
+                cells,
+                inv2s2,
+                ell_t,
+                w_t,
+                log_a,
+                gain,
+                mu,
+                info,
+                use_prior,
+                True,
+                Hn,
+                gn,
+                nocorr,
+            )
             if on >= obj:
                 small = sc * nt < 1e-4 and abs(sc * d[2]) < 1e-4
                 x[:] = xn
@@ -473,8 +645,33 @@ def _gn(x, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, sigmas, ell_
 
 
 @njit(cache=True, error_model="numpy")
-def _search(x0, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, sigmas, ell_t, w_t, log_a, gain, mu,
-            info, use_prior, max_iter, n_rot, rot_step, n_xy, xy_step, top):  # pragma: no cover - compiled
+def _search(
+    x0,
+    pts,
+    nrm,
+    table,
+    p,
+    tx0,
+    ty0,
+    bits,
+    inv_res,
+    res,
+    cells,
+    sigmas,
+    ell_t,
+    w_t,
+    log_a,
+    gain,
+    mu,
+    info,
+    use_prior,
+    max_iter,
+    n_rot,
+    rot_step,
+    n_xy,
+    xy_step,
+    top,
+):  # pragma: no cover - compiled
     """Wide match: the objective at the coarsest width on the lattice ``x0 + (i xy_step, j xy_step,
     k rot_step)``, ``|i|, |j| <= n_xy``, ``|k| <= n_rot``; Levenberg-Marquardt from the ``top`` best
     lattice points.  Returns the best ``(pose, objective, loglik, inliers, evaluations)``."""
@@ -492,8 +689,31 @@ def _search(x0, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, sigmas,
                 xs[0] = x0[0] + i * xy_step
                 xs[1] = x0[1] + j * xy_step
                 xs[2] = _wrap(x0[2] + k * rot_step)
-                o, _l, _n = _objective(xs, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, inv2s2, ell_t,
-                                       w_t, log_a, gain, mu, info, use_prior, False, H0, g0, nocorr)
+                o, _l, _n = _objective(
+                    xs,
+                    pts,
+                    nrm,
+                    table,
+                    p,
+                    tx0,
+                    ty0,
+                    bits,
+                    inv_res,
+                    res,
+                    cells,
+                    inv2s2,
+                    ell_t,
+                    w_t,
+                    log_a,
+                    gain,
+                    mu,
+                    info,
+                    use_prior,
+                    False,
+                    H0,
+                    g0,
+                    nocorr,
+                )
                 evals += 1
                 if o > cval[top - 1]:
                     q = top - 1
@@ -511,8 +731,30 @@ def _search(x0, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, sigmas,
     for q in range(top):
         if cval[q] == -np.inf:
             break
-        x, obj, ll, n_in, it = _gn(cand[q], pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, sigmas, ell_t,
-                                   w_t, log_a, gain, mu, info, use_prior, max_iter, max_step, 0.1)
+        x, obj, ll, n_in, it = _gn(
+            cand[q],
+            pts,
+            nrm,
+            table,
+            p,
+            tx0,
+            ty0,
+            bits,
+            inv_res,
+            res,
+            cells,
+            sigmas,
+            ell_t,
+            w_t,
+            log_a,
+            gain,
+            mu,
+            info,
+            use_prior,
+            max_iter,
+            max_step,
+            0.1,
+        )
         evals += it
         if obj > bo:
             bo = obj
@@ -523,17 +765,87 @@ def _search(x0, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, sigmas,
 
 
 @njit(cache=True, error_model="numpy")
-def _match(x0, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, sigmas, ell_t, w_t, log_a, gain, mu,
-           info, use_prior, max_iter, min_inliers, n_rot, rot_step):  # pragma: no cover - compiled
+def _match(
+    x0,
+    pts,
+    nrm,
+    table,
+    p,
+    tx0,
+    ty0,
+    bits,
+    inv_res,
+    res,
+    cells,
+    sigmas,
+    ell_t,
+    w_t,
+    log_a,
+    gain,
+    mu,
+    info,
+    use_prior,
+    max_iter,
+    min_inliers,
+    n_rot,
+    rot_step,
+):  # pragma: no cover - compiled
     """Scan match from ``x0``; if fewer than ``min_inliers`` beams agree, also from the best rotations
     ``x0 + k rot_step``, ``|k| <= n_rot`` (:func:`_search`), keeping the better result."""
     max_step = 0.5 * sigmas[0] + 0.05
-    x, obj, ll, n_in, iters = _gn(x0, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, sigmas, ell_t,
-                                  w_t, log_a, gain, mu, info, use_prior, max_iter, max_step, 0.1)
+    x, obj, ll, n_in, iters = _gn(
+        x0,
+        pts,
+        nrm,
+        table,
+        p,
+        tx0,
+        ty0,
+        bits,
+        inv_res,
+        res,
+        cells,
+        sigmas,
+        ell_t,
+        w_t,
+        log_a,
+        gain,
+        mu,
+        info,
+        use_prior,
+        max_iter,
+        max_step,
+        0.1,
+    )
     if n_in >= min_inliers or n_rot <= 0:
         return x, ll, n_in, iters
-    x2, obj2, ll2, n2, it2 = _search(x0, pts, nrm, table, p, tx0, ty0, bits, inv_res, res, cells, sigmas, ell_t,
-                                     w_t, log_a, gain, mu, info, use_prior, max_iter, n_rot, rot_step, 0, 0.0, 2)
+    x2, obj2, ll2, n2, it2 = _search(
+        x0,
+        pts,
+        nrm,
+        table,
+        p,
+        tx0,
+        ty0,
+        bits,
+        inv_res,
+        res,
+        cells,
+        sigmas,
+        ell_t,
+        w_t,
+        log_a,
+        gain,
+        mu,
+        info,
+        use_prior,
+        max_iter,
+        n_rot,
+        rot_step,
+        0,
+        0.0,
+        2,
+    )
     iters += it2
     if obj2 > obj:
         return x2, ll2, n2, iters
@@ -691,28 +1003,57 @@ def _sample_gaussian(mean, cov, z, floor, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True, error_model="numpy")
-def _propose_many(table, tx0, ty0, bits, inv_res, res, cells, pts, nrm, pred, prior_std, z, kind, sigmas,
-                  lsigma, ell_t, w_t, log_a, gain, wgain, max_iter, min_inliers, n_rot, rot_step, guide, n_rot_guide,
-                  n_xy_guide, xy_step_guide, gh_u, gh_logw, z_scale, out_pose, out_logw,
-                  out_info):  # pragma: no cover - compiled
+def _propose_many(
+    table,
+    tx0,
+    ty0,
+    bits,
+    inv_res,
+    res,
+    cells,
+    pts,
+    nrm,
+    pred,
+    prior_std,
+    z,
+    kind,
+    sigmas,
+    lsigma,
+    ell_t,
+    w_t,
+    log_a,
+    gain,
+    wgain,
+    max_iter,
+    min_inliers,
+    n_rot,
+    rot_step,
+    guide,
+    n_rot_guide,
+    n_xy_guide,
+    xy_step_guide,
+    gh_u,
+    gh_logw,
+    out_pose,
+    out_logw,
+    out_info,
+):  # pragma: no cover - compiled
     """Draw each particle's new pose from the improved (``kind`` 1) or the odometry (0) proposal.
 
     ``pred (N, 3)`` odometry predictions, ``prior_std (3,)`` motion noise in the frame of the prediction,
     ``z (N, 3)`` standard normal deviates, ``gh_u (K, 3)`` / ``gh_logw (K,)`` the Gauss-Hermite nodes
-    and log weights of a standard normal (:func:`hermite_nodes`).  The
-    particle ``guide`` (if >= 0) is matched first with the wide search (``n_rot_guide`` rotations of
+    and log weights of a standard normal (:func:`hermite_nodes`).  The particle ``guide`` (if >= 0) is matched first with the wide search (``n_rot_guide`` rotations of
     ``rot_step``, ``n_xy_guide`` translations of ``xy_step_guide`` each side); every particle's matcher
     starts from its prediction corrected by what the guide found, and falls back to a rotation search
     (``n_rot``) when few beams agree.  The target is ``L^gain x prior`` (``L`` the scan likelihood); the
-    log weight increments are ``wgain`` times the log of its normalizer.  Writes ``out_pose (N, 3)``, ``out_logw (N,)`` (log weight
-    increments) and ``out_info (N, 4)``.
+    log weight increments are ``wgain`` times the log of its normalizer.  Writes ``out_pose (N, 3)``,
+    ``out_logw (N,)`` (log weight increments) and ``out_info (N, 4)``.
 
     Proposal of a matched particle: the Laplace approximation ``N(x^, H^-1)`` of the target (``H`` the
     Gauss-Newton negative Hessian of tempered log-likelihood + log prior at the match ``x^``) places
-    the ``K`` Gauss-Hermite nodes; the target evaluated there gives mean, covariance and normalizer
+    the ``K`` quadrature nodes; the target evaluated there gives mean, covariance and normalizer
     (:func:`_hermite_moments`); the pose is drawn from that Gaussian."""
     N = pred.shape[0]
-    M = pts.shape[0]
     info = np.empty(3)
     floor = np.empty(3)
     log_norm = 0.0
@@ -742,14 +1083,37 @@ def _propose_many(table, tx0, ty0, bits, inv_res, res, cells, pts, nrm, pred, pr
     guide_ok = False
     improved = kind != 0
     if improved and guide >= 0 and n_rot_guide > 0:
-        xg, _og, _lg, ng, eg = _search(pred[guide], pts, nrm, table, guide, tx0, ty0, bits, inv_res, res, cells,
-                                       sigmas, ell_t, w_t, log_a, gain, pred[guide], info, True, max_iter,
-                                       n_rot_guide, rot_step, n_xy_guide, xy_step_guide, 3)
+        xg, _og, _lg, ng, eg = _search(
+            pred[guide],
+            pts,
+            nrm,
+            table,
+            guide,
+            tx0,
+            ty0,
+            bits,
+            inv_res,
+            res,
+            cells,
+            sigmas,
+            ell_t,
+            w_t,
+            log_a,
+            gain,
+            pred[guide],
+            info,
+            True,
+            max_iter,
+            n_rot_guide,
+            rot_step,
+            n_xy_guide,
+            xy_step_guide,
+            3,
+        )
         if ng >= min_inliers:
             _between(pred[guide], xg, corr_d)
             guide_ok = True
     x0 = np.empty(3)
-    zs = np.empty(3)
     for n in range(N):
         mu = pred[n]
         failed = True
@@ -761,13 +1125,59 @@ def _propose_many(table, tx0, ty0, bits, inv_res, res, cells, pts, nrm, pred, pr
                 _compose(mu, corr_d, x0)
             else:
                 x0[:] = mu
-            x, _ll, n_in, iters = _match(x0, pts, nrm, table, n, tx0, ty0, bits, inv_res, res, cells, sigmas, ell_t,
-                                         w_t, log_a, gain, mu, info, True, max_iter, min_inliers, n_rot, rot_step)
+            x, _ll, n_in, iters = _match(
+                x0,
+                pts,
+                nrm,
+                table,
+                n,
+                tx0,
+                ty0,
+                bits,
+                inv_res,
+                res,
+                cells,
+                sigmas,
+                ell_t,
+                w_t,
+                log_a,
+                gain,
+                mu,
+                info,
+                True,
+                max_iter,
+                min_inliers,
+                n_rot,
+                rot_step,
+            )
             failed = n_in < min_inliers
         if not failed:
             # Laplace approximation at the match (likelihood width lsigma), then the Hermite nodes
-            _objective(x, pts, nrm, table, n, tx0, ty0, bits, inv_res, res, cells, inv2l, ell_t, w_t, log_a,
-                       gain, mu, info, True, True, Hm, gv, nocorr)
+            _objective(
+                x,
+                pts,
+                nrm,
+                table,
+                n,
+                tx0,
+                ty0,
+                bits,
+                inv_res,
+                res,
+                cells,
+                inv2l,
+                ell_t,
+                w_t,
+                log_a,
+                gain,
+                mu,
+                info,
+                True,
+                True,
+                Hm,
+                gv,
+                nocorr,
+            )
             if not (_inv3(Hm, Sg) and _chol3(Sg, Lc)):
                 for i in range(3):
                     for j in range(3):
@@ -775,13 +1185,34 @@ def _propose_many(table, tx0, ty0, bits, inv_res, res, cells, pts, nrm, pred, pr
                     Lc[i, i] = max(prior_std[i], 1e-6)
             _hermite_points(x, Lc, gh_u, lat)
             for j in range(K):
-                o, _l, _n = _objective(lat[j], pts, nrm, table, n, tx0, ty0, bits, inv_res, res, cells, inv2l,
-                                       ell_t, w_t, log_a, gain, mu, info, True, False, H0, g0, nocorr)
+                o, _l, _n = _objective(
+                    lat[j],
+                    pts,
+                    nrm,
+                    table,
+                    n,
+                    tx0,
+                    ty0,
+                    bits,
+                    inv_res,
+                    res,
+                    cells,
+                    inv2l,
+                    ell_t,
+                    w_t,
+                    log_a,
+                    gain,
+                    mu,
+                    info,
+                    True,
+                    False,
+                    H0,
+                    g0,
+                    nocorr,
+                )
                 lw[j] = o + log_norm
             lse = _hermite_moments(lat, lw, gh_u, gh_logw, Lc, gm, gc, lr)
-            for i in range(3):
-                zs[i] = z_scale * z[n, i]
-            _sample_gaussian(gm, gc, zs, floor, xs)
+            _sample_gaussian(gm, gc, z[n], floor, xs)
             out_logw[n] = wgain * lse
         else:
             # the prior as proposal: mu + noise in the frame of mu
@@ -792,8 +1223,29 @@ def _propose_many(table, tx0, ty0, bits, inv_res, res, cells, pts, nrm, pred, pr
             xs[0] = mu[0] + c * a - s * b
             xs[1] = mu[1] + s * a + c * b
             xs[2] = _wrap(mu[2] + prior_std[2] * z[n, 2])
-            ll, n_in = _eval(xs[0], xs[1], xs[2], pts, nrm, table, n, tx0, ty0, bits, inv_res, res, cells, inv2l,
-                             ell_t, w_t, log_a, False, H0, g0, nocorr)
+            ll, n_in = _eval(
+                xs[0],
+                xs[1],
+                xs[2],
+                pts,
+                nrm,
+                table,
+                n,
+                tx0,
+                ty0,
+                bits,
+                inv_res,
+                res,
+                cells,
+                inv2l,
+                ell_t,
+                w_t,
+                log_a,
+                False,
+                H0,
+                g0,
+                nocorr,
+            )
             out_logw[n] = wgain * gain * ll
         out_pose[n, 0] = xs[0]
         out_pose[n, 1] = xs[1]

@@ -6,13 +6,14 @@ only in the cells seen since.  GMapping keeps each map as a two-level array of r
 patches (``HierarchicalArray2D`` with ``autoptr`` cells); this module does the same with flat arrays
 that numba kernels can work on:
 
-* a **tile pool**: ``C`` tiles of ``T x T`` cells (``T = 2**bits``, 64 by default), each cell holding
-  ``hits`` and ``visits`` counts (``uint16``; the occupancy frequency ``hits / visits`` of the
-  "reflection" / counting model, Thrun et al., *Probabilistic Robotics*, sec. 9.2 and Hähnel's counting
-  maps used by GMapping), the mean of the beam end points that hit it (``mean``, ``int8`` pair in units
-  of ``resolution / 256`` from the cell centre, as GMapping's ``PointAccumulator``), and ``near``, the
-  offset to the nearest occupied cell within ``radius`` cells (``int8`` pair, ``NEAR_NONE`` when there is
-  none) -- a truncated nearest-neighbour field that gives the scan matcher its correspondences in O(1);
+* a **tile pool** ``cells (C, T, T, 4)`` of ``int16``: ``C`` tiles of ``T x T`` cells (``T = 2**bits``,
+  64 by default, 32 KiB a tile), each cell holding ``hits`` and ``visits`` counts (the occupancy
+  frequency ``hits / visits`` of the counting / "reflection" model used by GMapping), the mean of the
+  beam end points that hit it (``mean``: two ``int8`` in units of ``resolution / 256`` from the cell
+  centre, packed in one ``int16``, as GMapping's ``PointAccumulator``), and ``near``, the offset to the
+  nearest occupied cell within ``radius`` cells (two packed ``int8``, :data:`NEAR_NONE_PACKED` when
+  there is none) -- a truncated nearest-neighbour field that gives the scan matcher its
+  correspondence in O(1).  The four values of a cell share a cache line;
 * per particle a **tile table** ``(N, TY, TX)`` of tile ids into the pool (``-1``: never observed);
 * **reference counts** per tile.  Resampling copies tables only (:meth:`TileMaps.resample`, a few
   kilobytes per particle); the first write of a particle into a tile whose count is above one copies
@@ -197,7 +198,9 @@ def _set_near(table, p, qx, qy, packed, tx0, ty0, bits, cells, refs, free, meta)
 
 
 @njit(cache=True, error_model="numpy")
-def _update_near(table, p, buf, n, tx0, ty0, bits, cells, refs, free, meta, occ_thresh, radius):  # pragma: no cover
+def _update_near(
+    table, p, buf, n, tx0, ty0, bits, cells, refs, free, meta, occ_thresh, radius
+):  # pragma: no cover
     """Repair the ``near`` field after the cells in ``buf[:n]`` changed state.
 
     ``buf`` rows are ``(ix, iy, kind)`` in the order the changes happened (kind 0: became free, 1: became
@@ -271,7 +274,9 @@ def _update_near(table, p, buf, n, tx0, ty0, bits, cells, refs, free, meta, occ_
 
 
 @njit(cache=True, error_model="numpy")
-def _gather_occupied(table, p, cx, cy, r, tx0, ty0, bits, cells, occ_thresh, out):  # pragma: no cover - compiled
+def _gather_occupied(
+    table, p, cx, cy, r, tx0, ty0, bits, cells, occ_thresh, out
+):  # pragma: no cover - compiled
     """Write the occupied cells of the square ``|dx|, |dy| <= r`` around ``(cx, cy)`` to ``out``; count."""
     m = (1 << bits) - 1
     T = 1 << bits
@@ -301,7 +306,9 @@ def _gather_occupied(table, p, cx, cy, r, tx0, ty0, bits, cells, occ_thresh, out
 
 
 @njit(cache=True, error_model="numpy")
-def _propagate(table, p, cx, cy, tx0, ty0, bits, cells, refs, free, meta, radius):  # pragma: no cover - compiled
+def _propagate(
+    table, p, cx, cy, tx0, ty0, bits, cells, refs, free, meta, radius
+):  # pragma: no cover - compiled
     """The occupied cell ``(cx, cy)`` lowers ``near`` of the cells within ``radius``: row by row, one
     tile look-up per run of cells in a tile, the tile made writable only when a value changes."""
     m = (1 << bits) - 1
@@ -344,8 +351,26 @@ def _propagate(table, p, cx, cy, tx0, ty0, bits, cells, refs, free, meta, radius
 
 
 @njit(cache=True, error_model="numpy")
-def _insert_scan(table, p, tx0, ty0, bits, inv_res, cells, refs, free, meta, lx0, ly0, ex, ey, is_hit,
-                 occ_thresh, radius, buf):  # pragma: no cover - compiled
+def _insert_scan(
+    table,
+    p,
+    tx0,
+    ty0,
+    bits,
+    inv_res,
+    cells,
+    refs,
+    free,
+    meta,
+    lx0,
+    ly0,
+    ex,
+    ey,
+    is_hit,
+    occ_thresh,
+    radius,
+    buf,
+):  # pragma: no cover - compiled
     """Insert one scan into particle ``p``'s map.
 
     ``(lx0, ly0)`` is the laser position in the world, ``ex, ey (B,)`` the beam end points in the world,
@@ -357,7 +382,9 @@ def _insert_scan(table, p, tx0, ty0, bits, inv_res, cells, refs, free, meta, lx0
     # every traversed cell may change state once: size the change buffer before tracing
     total = 0
     for b in range(ex.shape[0]):
-        total += max(abs(int(math.floor(ex[b] * inv_res)) - x0), abs(int(math.floor(ey[b] * inv_res)) - y0)) + 1
+        total += (
+            max(abs(int(math.floor(ex[b] * inv_res)) - x0), abs(int(math.floor(ey[b] * inv_res)) - y0)) + 1
+        )
     if buf.shape[0] < total:
         buf = np.empty((max(total, 2 * buf.shape[0]), 3), dtype=np.int64)
     n = 0
@@ -438,8 +465,26 @@ def _insert_scan(table, p, tx0, ty0, bits, inv_res, cells, refs, free, meta, lx0
 
 
 @njit(cache=True, error_model="numpy")
-def _insert_many(table, particles, start, tx0, ty0, bits, inv_res, cells, refs, free, meta, laser_xy, ex, ey,
-                 is_hit, occ_thresh, radius, need):  # pragma: no cover - compiled
+def _insert_many(
+    table,
+    particles,
+    start,
+    tx0,
+    ty0,
+    bits,
+    inv_res,
+    cells,
+    refs,
+    free,
+    meta,
+    laser_xy,
+    ex,
+    ey,
+    is_hit,
+    occ_thresh,
+    radius,
+    need,
+):  # pragma: no cover - compiled
     """Insert a scan into the maps of ``particles[start:]``; ``laser_xy (P, 2)``, ``ex, ey (P, B)``.
 
     Before each particle checks that ``need`` tiles are available; if not, returns the position to
@@ -449,8 +494,26 @@ def _insert_many(table, particles, start, tx0, ty0, bits, inv_res, cells, refs, 
     for k in range(start, particles.shape[0]):
         if meta[0] + cap - meta[1] < need:
             return k
-        buf = _insert_scan(table, particles[k], tx0, ty0, bits, inv_res, cells, refs, free, meta,
-                           laser_xy[k, 0], laser_xy[k, 1], ex[k], ey[k], is_hit, occ_thresh, radius, buf)
+        buf = _insert_scan(
+            table,
+            particles[k],
+            tx0,
+            ty0,
+            bits,
+            inv_res,
+            cells,
+            refs,
+            free,
+            meta,
+            laser_xy[k, 0],
+            laser_xy[k, 1],
+            ex[k],
+            ey[k],
+            is_hit,
+            occ_thresh,
+            radius,
+            buf,
+        )
     return -1
 
 
@@ -784,7 +847,11 @@ class TileMaps:
         return self.table[particle].copy()
 
     def _check_particle(self, particle: int) -> int:
-        if isinstance(particle, bool) or not isinstance(particle, int | np.integer) or not 0 <= particle < self.n:
+        if (
+            isinstance(particle, bool)
+            or not isinstance(particle, int | np.integer)
+            or not 0 <= particle < self.n
+        ):
             raise ValueError(f"particle: expected an integer in [0, {self.n}), got {particle!r}")
         return int(particle)
 
