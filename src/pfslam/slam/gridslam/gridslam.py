@@ -308,7 +308,12 @@ class PreparedScan:
 
 
 def prepare_scan(scan: LaserScan, params: GridSLAMParams) -> PreparedScan:
-    """Split a scan into matching points (and normals) and the beams to insert (:class:`PreparedScan`)."""
+    """Split a scan into matching points (and normals) and the beams to insert (:class:`PreparedScan`).
+
+    Readings of 1 cm or less are dropped; readings at or beyond the sensor range (``maxRange``, else the
+    scan's ``max_range``) or beyond ``maxUrange`` mark no obstacle and clear free space up to
+    ``maxUrange`` (or the sensor range if shorter); the others are hits, and the matcher's points.
+    """
     r = np.asarray(scan.ranges, dtype=np.float64)
     a = np.asarray(scan.angles, dtype=np.float64)
     mr = (
@@ -316,10 +321,9 @@ def prepare_scan(scan: LaserScan, params: GridSLAMParams) -> PreparedScan:
         if params.maxRange is None
         else min(float(params.maxRange), float(scan.max_range))
     )
-    ok = np.isfinite(r) & (r > 0.01)
-    r = np.where(ok, r, mr)
-    hit = (r < mr) & (r < params.maxUrange) & ok
-    keep = ok | (r >= mr)
+    r = np.where(np.isfinite(r), r, mr)  # the readers already make NaN / inf max-range readings
+    keep = r > 0.01  # zero readings carry no information (GMapping skips them too)
+    hit = keep & (r < mr) & (r < params.maxUrange)
     r_ins = np.minimum(r, params.maxUrange)
     off = np.asarray(scan.laser_offset, dtype=np.float64)
     c, s = math.cos(off[2]), math.sin(off[2])
