@@ -60,10 +60,11 @@ def run_one(dataset: str, seed: int, particles: int, overrides: dict[str, Any], 
     """One run in this process; returns its figures."""
     from pfslam.datasets import open_laser_log
     from pfslam.eval import ate, relation_error
-    from pfslam.slam.gridslam import GridSLAM, GridSLAMParams
+    from pfslam.slam.gridslam import GridSLAM, GridSLAMParams, warmup
     from pfslam.types import LaserScan
 
     params = GridSLAMParams(particles=particles).replace(**overrides)
+    jit_s = warmup(params)  # compile / load the kernels outside the timed run
     truth = None
     if dataset == "sim":
         from pfslam.sim import simulate
@@ -93,6 +94,7 @@ def run_one(dataset: str, seed: int, particles: int, overrides: dict[str, Any], 
         "failed_matches": res.failed_matches,
         "wall_s": wall,
         "cpu_s": cpu,
+        "jit_s": jit_s,
         "particle_updates_per_s_wall": res.n_updates * particles / wall,
         "particle_updates_per_s_cpu": res.n_updates * particles / cpu,
         "timings": res.timings,

@@ -423,7 +423,19 @@ def _simulate_robot(T: int, truth: RobotModel, rng: np.random.Generator):
     from pfslam.geometry import wrap_angle
 
     safe_lo, safe_hi = np.array([0.8, 0.8]), np.array([9.2, 7.2])
-    waypoints = [np.array([1.5, 4.0]), np.array([6.0, 6.5]), np.array([8.8, 5.0]), np.array([5.5, 1.0])]
+    waypoints = [np.array([1.5, 4.0]), np.array([6.0, 5.8]), np.array([8.8, 5.0]), np.array([4.5, 1.2])]
+    # keep-out zones (x0, y0, x1, y1): the inner wall and the boxes, inflated by 0.4 m
+    keep_out = np.array([[3.6, 5.1, 4.4, 8.0], [6.6, 1.6, 8.4, 3.4], [1.6, 1.1, 3.0, 2.8]])
+
+    def unsafe(p):
+        inside = (
+            (keep_out[:, 0] < p[0])
+            & (p[0] < keep_out[:, 2])
+            & (keep_out[:, 1] < p[1])
+            & (p[1] < keep_out[:, 3])
+        )
+        return bool(np.any(p[:2] < safe_lo) or np.any(p[:2] > safe_hi) or inside.any())
+
     pose = np.array([1.5, 4.0, 0.0])
     motion, beam = truth.motion, truth.beam
     us, zs, poses = [], [], [pose.copy()]
@@ -441,9 +453,13 @@ def _simulate_robot(T: int, truth: RobotModel, rng: np.random.Generator):
         # the increment as a pose in the robot frame (what odometry reports)
         u = np.array([trans * math.cos(rot1), trans * math.sin(rot1), wrap_angle(rot1 + rot2)])
         new = motion.sample(pose[None], u, rng)[0]
-        if np.any(new[:2] < safe_lo) or np.any(new[:2] > safe_hi) or (3.6 < new[0] < 4.4 and new[1] > 5.1):
-            # would leave the safe area: turn on the spot instead (pure rotation)
-            u = np.array([0.0, 0.0, 0.8 if rng.random() < 0.5 else -0.8])
+        if unsafe(new):
+            # would enter a wall or obstacle: pick another goal and turn on the spot towards it
+            # (a pure rotation, whose translation noise is still drawn from the model)
+            goal = waypoints[rng.integers(len(waypoints))] + rng.normal(size=2) * 0.2
+            d = goal - pose[:2]
+            head = wrap_angle(math.atan2(d[1], d[0]) - pose[2])
+            u = np.array([0.0, 0.0, float(np.clip(head, -0.8, 0.8))])
             new = motion.sample(pose[None], u, rng)[0]
         pose = new
         z = beam.sample(truth.expected(pose[None])[0], rng)

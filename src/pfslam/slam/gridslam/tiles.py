@@ -671,7 +671,7 @@ class TileMaps:
         self.table = np.full((self.n, 1, 1), -1, dtype=np.int32)
         self.tx0 = 0
         self.ty0 = 0
-        self._buf_need = 0
+        self._has_extent = False
 
     # -------------------------------------------------------------------------------- pool
     def _alloc_pool(self, capacity: int) -> None:
@@ -709,7 +709,6 @@ class TileMaps:
         if xmax < xmin or ymax < ymin:
             raise ValueError(f"ensure_extent: empty box [{xmin}, {xmax}] x [{ymin}, {ymax}]")
         margin = (self.radius + 2) * self.resolution
-        T = self.T
         need_x0 = math.floor((xmin - margin) * self.inv_res) >> self.bits
         need_y0 = math.floor((ymin - margin) * self.inv_res) >> self.bits
         need_x1 = (math.floor((xmax + margin) * self.inv_res) >> self.bits) + 1
@@ -717,7 +716,7 @@ class TileMaps:
         _, TY, TX = self.table.shape
         cur_x1 = self.tx0 + TX
         cur_y1 = self.ty0 + TY
-        empty = bool(np.all(self.table < 0)) and TX == 1 and TY == 1
+        empty = not self._has_extent
         if empty:
             x0, y0, x1, y1 = need_x0, need_y0, need_x1, need_y1
         else:
@@ -734,7 +733,7 @@ class TileMaps:
             new[:, self.ty0 - y0 : self.ty0 - y0 + TY, self.tx0 - x0 : self.tx0 - x0 + TX] = self.table
         self.table = new
         self.tx0, self.ty0 = int(x0), int(y0)
-        del T
+        self._has_extent = True
 
     @property
     def bounds(self) -> tuple[float, float, float, float]:
