@@ -101,6 +101,24 @@ def map_grid(prob, origin, resolution: float, occ_thresh: float):
     return OccupancyGrid(lo, resolution, origin)
 
 
+def _block_max(prob, step: int):
+    """Downsample by ``step`` keeping the largest occupancy of each block (NaN if all unknown), so that
+    one-cell walls stay visible."""
+    import numpy as np
+
+    if step == 1:
+        return prob.copy()
+    H, W = prob.shape
+    h, w = -(-H // step), -(-W // step)
+    pad = np.full((h * step, w * step), np.nan, np.float32)
+    pad[:H, :W] = prob
+    blocks = pad.reshape(h, step, w, step)
+    known = ~np.isnan(blocks)
+    out = np.where(known, blocks, -1.0).max(axis=(1, 3))
+    out[~known.any(axis=(1, 3))] = np.nan
+    return out.astype(np.float32)
+
+
 class _Animation:
     """Frames of the best particle's map (downsampled), its path and the particles, every few updates."""
 
@@ -119,7 +137,7 @@ class _Animation:
         if prob.size == 0:
             return
         step = max(1, int(math.ceil(max(prob.shape) / self.max_px)))
-        small = prob[::step, ::step].copy()
+        small = _block_max(prob, step)
         _, traj = slam.trajectory()
         self.frames.append((small, origin, res * step, traj[:, :2].copy(), np.asarray(slam.poses)[:, :2]))
 

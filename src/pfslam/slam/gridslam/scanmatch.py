@@ -4,7 +4,7 @@ Observation model
     An end-point ("likelihood field") model (Thrun et al., *Probabilistic Robotics*, sec. 6.4) in the
     form GMapping uses: every beam end point ``p_b`` is paired with a mean hit point ``m_b`` of the map
     -- that of the occupied cell nearest to ``p_b``'s cell (the map's ``near`` field, :mod:`.tiles`), or
-    of one of its 3 neighbours towards ``p_b`` if that one is occupied and closer -- and scores
+    of one of its 8 neighbours if that one is occupied and closer -- and scores
 
     .. math::  \\ell_b = \\log\big((1-\alpha)\\, e^{-d_b^2 / 2 s^2} + \alpha\big),
 
@@ -305,33 +305,32 @@ def _eval(
                         mx = (cx + 0.5 + (mv >> 8) * INV_MEAN_SCALE) * res
                         my = (cy + 0.5 + (((mv & 0xFF) ^ 0x80) - 0x80) * INV_MEAN_SCALE) * res
                         found = True
-                        # a closer mean hit point in the occupied neighbours of that cell on the side of
-                        # the end point (occupied cells are their own nearest: near == 0)
+                        # a closer mean hit point among the occupied 8 neighbours of that cell
+                        # (occupied cells are their own nearest: near == 0)
                         best = (wx - mx) * (wx - mx) + (wy - my) * (wy - my)
-                        sx = 1 if wx * inv_res > cx + 0.5 else -1
-                        sy = 1 if wy * inv_res > cy + 0.5 else -1
-                        for k3 in range(3):
-                            nx_ = cx + (sx if k3 != 1 else 0)
-                            ny_ = cy + (sy if k3 != 0 else 0)
-                            t3 = t
-                            if (nx_ >> bits) != (cx >> bits) or (ny_ >> bits) != (cy >> bits):
-                                ty3 = (ny_ >> bits) - ty0
-                                tx3 = (nx_ >> bits) - tx0
-                                if ty3 < 0 or tx3 < 0 or ty3 >= table.shape[1] or tx3 >= table.shape[2]:
+                        for ny_ in range(cy - 1, cy + 2):
+                            for nx_ in range(cx - 1, cx + 2):
+                                if nx_ == cx and ny_ == cy:
                                     continue
-                                t3 = table[p, ty3, tx3]
-                                if t3 < 0:
+                                t3 = t
+                                if (nx_ >> bits) != (cx >> bits) or (ny_ >> bits) != (cy >> bits):
+                                    ty3 = (ny_ >> bits) - ty0
+                                    tx3 = (nx_ >> bits) - tx0
+                                    if ty3 < 0 or tx3 < 0 or ty3 >= table.shape[1] or tx3 >= table.shape[2]:
+                                        continue
+                                    t3 = table[p, ty3, tx3]
+                                    if t3 < 0:
+                                        continue
+                                if cells[t3, ny_ & msk, nx_ & msk, NEAR] != 0:
                                     continue
-                            if cells[t3, ny_ & msk, nx_ & msk, NEAR] != 0:
-                                continue
-                            mv = np.int64(cells[t3, ny_ & msk, nx_ & msk, MEAN])
-                            qx = (nx_ + 0.5 + (mv >> 8) * INV_MEAN_SCALE) * res
-                            qy = (ny_ + 0.5 + (((mv & 0xFF) ^ 0x80) - 0x80) * INV_MEAN_SCALE) * res
-                            dd = (wx - qx) * (wx - qx) + (wy - qy) * (wy - qy)
-                            if dd < best:
-                                best = dd
-                                mx = qx
-                                my = qy
+                                mv = np.int64(cells[t3, ny_ & msk, nx_ & msk, MEAN])
+                                qx = (nx_ + 0.5 + (mv >> 8) * INV_MEAN_SCALE) * res
+                                qy = (ny_ + 0.5 + (((mv & 0xFF) ^ 0x80) - 0x80) * INV_MEAN_SCALE) * res
+                                dd = (wx - qx) * (wx - qx) + (wy - qy) * (wy - qy)
+                                if dd < best:
+                                    best = dd
+                                    mx = qx
+                                    my = qy
             if store:
                 corr[b, 0] = 1.0 if found else 0.0
                 corr[b, 1] = mx
