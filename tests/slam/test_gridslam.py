@@ -67,14 +67,26 @@ def test_maps_are_shared_after_resampling(office_slam):
 
 
 def test_map_matches_world(office_run, office_slam):
-    """Occupied cells of the best map lie on the world's walls: 90 % within 10 cm after aligning the
-    trajectory frame (the map frame is the odometry frame of the first scan = the world frame here)."""
+    """The best map's occupied cells seen at least twice lie on the world's walls: 95 % of their centres
+    within 10 cm once the map is put in the world frame by the trajectory's SE(2) alignment (cells hit
+    once include the simulator's random readings, which may end anywhere)."""
     from pfslam.sim.world import point_segment_distance
+    from pfslam.slam.gridslam.tiles import HITS
 
     slam, res = office_slam
-    pts = slam.maps.hit_points(res.best)
-    d = point_segment_distance(pts, office_run.world.walls)
-    assert np.mean(d < 0.10) > 0.9
+    cells, origin = slam.maps.cells_dense(res.best)
+    occ, origin2 = slam.maps.occupied(res.best)
+    assert origin == origin2
+    iy, ix = np.nonzero(occ & (cells[..., HITS] >= 2))
+    assert iy.size > 1500
+    pts = np.stack([origin[0] + (ix + 0.5) * 0.05, origin[1] + (iy + 0.5) * 0.05], axis=1)
+    a = ate(res.timestamps, res.poses, office_run.timestamps, office_run.true_poses)
+    c, s = np.cos(a.transform[2]), np.sin(a.transform[2])
+    world_pts = np.stack([a.transform[0] + c * pts[:, 0] - s * pts[:, 1],
+                          a.transform[1] + s * pts[:, 0] + c * pts[:, 1]], axis=1)  # fmt: skip
+    d = point_segment_distance(world_pts, office_run.world.walls)
+    assert np.mean(d < 0.10) > 0.95
+    assert np.median(d) < 0.04
 
 
 def test_same_seed_same_run_bit_for_bit(office_run):

@@ -257,12 +257,14 @@ def _eval(
     H,
     g,
     corr,
+    refine,
 ):  # pragma: no cover - compiled
     """Log-likelihood ``sum_b ell_b`` of robot pose ``(x, y, th)``; with ``want`` also the Gauss-Newton
     sums ``H = sum w J^T J`` and ``g = sum w J^T e`` (``e`` the residuals, ``w`` the responsibilities).
 
     Correspondences are read from the map when ``corr`` is empty, else taken from ``corr (M, 3)``
     (``found, mx, my``) -- and written there when ``corr`` has ``M + 1`` rows (row ``M`` unused).
+    With ``refine`` the 8 neighbours of the near field's cell are searched for a closer mean point.
     Returns ``(loglik, inliers)`` (inliers: beams with responsibility > 0.5)."""
     c = math.cos(th)
     s = math.sin(th)
@@ -306,9 +308,10 @@ def _eval(
                         my = (cy + 0.5 + (((mv & 0xFF) ^ 0x80) - 0x80) * INV_MEAN_SCALE) * res
                         found = True
                         # a closer mean hit point among the occupied 8 neighbours of that cell
-                        # (occupied cells are their own nearest: near == 0)
+                        # (occupied cells are their own nearest: near == 0); not at coarse widths
                         best = (wx - mx) * (wx - mx) + (wy - my) * (wy - my)
-                        for ny_ in range(cy - 1, cy + 2):
+                        lo = cy - 1 if refine else cy + 2
+                        for ny_ in range(lo, cy + 2):
                             for nx_ in range(cx - 1, cx + 2):
                                 if nx_ == cx and ny_ == cy:
                                     continue
@@ -477,6 +480,7 @@ def _objective(
     H,
     g,
     corr,
+    refine,
 ):  # pragma: no cover - compiled
     """``gain * loglik + log prior`` at ``x``; with ``want``: ``H`` (negative Hessian, GN) and ``g``
     (gradient) of it.  Returns ``(objective, loglik, inliers)``."""
@@ -502,6 +506,7 @@ def _objective(
         H,
         g,
         corr,
+        refine,
     )
     obj = gain * ll
     if want:
@@ -581,6 +586,7 @@ def _gn(
             H,
             g,
             nocorr,
+            level == sigmas.shape[0] - 1,
         )
         lam = 1e-4
         for _ in range(max_iter):
@@ -625,6 +631,7 @@ def _gn(
                 Hn,
                 gn,
                 nocorr,
+                level == sigmas.shape[0] - 1,
             )
             if on >= obj:
                 small = sc * nt < 1e-4 and abs(sc * d[2]) < 1e-4
@@ -713,6 +720,7 @@ def _search(
                     H0,
                     g0,
                     nocorr,
+                    False,
                 )
                 evals += 1
                 if o > cval[top - 1]:
@@ -1178,6 +1186,7 @@ def _propose_many(
                 Hm,
                 gv,
                 nocorr,
+                True,
             )
             if not (_inv3(Hm, Sg) and _chol3(Sg, Lc)):
                 for i in range(3):
@@ -1210,6 +1219,7 @@ def _propose_many(
                     H0,
                     g0,
                     nocorr,
+                    True,
                 )
                 lw[j] = o + log_norm
             lse = _hermite_moments(lat, lw, gh_u, gh_logw, Lc, gm, gc, lr)
@@ -1246,6 +1256,7 @@ def _propose_many(
                 H0,
                 g0,
                 nocorr,
+                True,
             )
             out_logw[n] = wgain * gain * ll
         out_pose[n, 0] = xs[0]
@@ -1441,6 +1452,7 @@ def scan_log_likelihood(
         out[k], _ = _eval(
             x[k, 0], x[k, 1], x[k, 2], pts, nrm, maps.table, p, maps.tx0, maps.ty0, maps.bits, maps.inv_res,
             maps.resolution, maps.cells, 0.5 / sigma**2, ell_t, w_t, math.log(outlier), False, H, g, nocorr,
+            True,
         )  # fmt: skip
     return out
 
