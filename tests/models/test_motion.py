@@ -240,7 +240,7 @@ def test_sampling_kernels_match_numpy():
     assert np.all(np.abs(angle_diff(got[:, 2], ref[:, 2])) < 1e-12)
     vm = VelocityMotionModel((0.5, 0.3, 0.4, 0.5, 0.2, 0.2))
     got = vm.sample(poses, (1.0, 2.0), 0.7, np.random.default_rng(3))
-    z = np.random.default_rng(3).standard_normal((3, n))
+    z = fast_standard_normal(np.random.default_rng(3), (3, n))
     sv = np.sqrt(vm.variances((1.0, 2.0)))
     v, w, g = 1.0 + sv[0] * z[0], 2.0 + sv[1] * z[1], sv[2] * z[2]
     t = poses[:, 2]

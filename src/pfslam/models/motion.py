@@ -797,7 +797,8 @@ class VelocityMotionModel:
         dt : float
             Duration (s), ``> 0``.
         rng : numpy.random.Generator
-            Source of the ``(3, N)`` standard normals for ``(v, w, gamma)``.
+            Source of the ``(3, N)`` standard normals for ``(v, w, gamma)``: they are
+            ``fast_standard_normal(rng, (3, N))`` (one draw of ``rng``).
 
         Returns
         -------
@@ -807,7 +808,7 @@ class VelocityMotionModel:
         v, w = _velocity_control(u)
         dt = _check_dt(dt)
         std = np.sqrt(self.variances((v, w)))
-        noise = rng.standard_normal((3, p.shape[0]))
+        noise = fast_standard_normal(rng, (3, p.shape[0]))
         out = np.empty_like(p)
         _velocity_kernel(p, np.array([v, w]), std, dt, noise, out)
         return out
