@@ -69,6 +69,7 @@ Randomness: nothing here draws, except the ``sample`` methods of the kernel obje
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -480,6 +481,7 @@ def _lagrange_basis(t: Array, p: int) -> Array:
     return out
 
 
+@functools.lru_cache(maxsize=16)
 def _interp_constants(p: int) -> tuple[float, float]:
     """``(Omega_p, Lambda_p)``: max of ``prod |t - o|`` and the Lebesgue constant on ``[0, 1]``.
 
@@ -556,14 +558,23 @@ def _stencil(x, lo, h, p, G, cell, wts):  # pragma: no cover - compiled
     if c > G - 1 - p // 2:  # round-off at the upper edge
         c = G - 1 - p // 2
     t = s - c
+    # l_a(t) = prod_{b != a} (t - o_b) / (o_a - o_b): prefix and suffix products, O(p) per point
+    left = 1.0
     for a in range(p):
-        oa = a - p // 2 + 1
-        w = 1.0
-        for b in range(p):
-            if a != b:
-                ob = b - p // 2 + 1
-                w *= (t - ob) / (oa - ob)
-        wts[a] = w
+        wts[a] = left
+        left *= t - (a - p // 2 + 1)
+    right = 1.0
+    for a in range(p - 1, -1, -1):
+        # prod_{b != a} (o_a - o_b) = (-1)^(p-1-a) a! (p-1-a)!  for consecutive integer nodes
+        den = 1.0
+        for b in range(1, a + 1):
+            den *= b
+        for b in range(1, p - a):
+            den *= b
+        if (p - 1 - a) % 2:
+            den = -den
+        wts[a] *= right / den
+        right *= t - (a - p // 2 + 1)
     cell[0] = c - p // 2 + 1
 
 

@@ -34,7 +34,7 @@ from numba import njit
 from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage, special
 
-from .raycast import RECT_ASPECT, _build_rect_index, _free_u8, cast_rays
+from .raycast import RECT_ASPECT, _build_rect_index, _free_u8, _slab_entry, cast_rays
 
 __all__ = ["GROW_CHUNK", "MAP_L_FREE", "MAP_L_OCC", "MAX_CELLS", "OccupancyGrid"]
 
@@ -133,40 +133,7 @@ def _walk_start(W, H, gx, gy, dx, dy, L):  # pragma: no cover - compiled
             ix = int(gx)
             iy = int(gy)
         else:
-            # slab intersection with [0, W] x [0, H]
-            ax = bx = ay = by = 0.0
-            if dx > 0.0:
-                ax = (0.0 - gx) * idx
-                bx = (W - gx) * idx
-            elif dx < 0.0:
-                ax = (W - gx) * idx
-                bx = (0.0 - gx) * idx
-            elif 0.0 <= gx < W:
-                ax = -_INF
-                bx = _INF
-            else:
-                ok = False
-            if dy > 0.0:
-                ay = (0.0 - gy) * idy
-                by = (H - gy) * idy
-            elif dy < 0.0:
-                ay = (H - gy) * idy
-                by = (0.0 - gy) * idy
-            elif 0.0 <= gy < H:
-                ay = -_INF
-                by = _INF
-            else:
-                ok = False
-            if ok:
-                t0 = max(0.0, ax, ay)
-                if t0 >= min(bx, by) or t0 >= L:
-                    ok = False
-                elif ax >= ay:
-                    ix = 0 if px else W - 1
-                    iy = min(max(int(math.floor(gy + t0 * dy)), 0), H - 1)
-                else:
-                    iy = 0 if py else H - 1
-                    ix = min(max(int(math.floor(gx + t0 * dx)), 0), W - 1)
+            ok, _, _, ix, iy = _slab_entry(W, H, gx, gy, dx, dy, idx, idy, L)
     tmx = ((ix + 1 if px else ix) - gx) * idx
     tmy = ((iy + 1 if py else iy) - gy) * idy
     return ok, ix, iy, tmx, tmy, abs(idx), abs(idy), (1 if px else -1), (1 if py else -1)

@@ -288,6 +288,42 @@ def _exit_t(g, d, idv, n):  # pragma: no cover - compiled
 
 
 @njit(inline="always")
+def _slab_axis(g, d, idv, n):  # pragma: no cover - compiled
+    """Parameters ``(a, b, ok)`` at which the ray ``g + t d`` enters and leaves the slab
+    ``[0, n)`` of one axis; ``ok`` False when it runs parallel to the slab outside it."""
+    if d > 0.0:
+        return (0.0 - g) * idv, (n - g) * idv, True
+    if d < 0.0:
+        return (n - g) * idv, (0.0 - g) * idv, True
+    if 0.0 <= g < n:
+        return -_INF, _INF, True
+    return 0.0, 0.0, False
+
+
+@njit(inline="always")
+def _slab_entry(W, H, gx, gy, dx, dy, idx, idy, R):  # pragma: no cover - compiled
+    """Entry of the ray ``g + t d, 0 <= t < R`` from outside into the box ``[0, W) x [0, H)``.
+
+    Returns ``(ok, t, tl, ix, iy)``: the parameters where it enters and leaves (``tl <= R``) and
+    the first cell; ``ok`` False when it misses the box within ``R``.
+    """
+    ax, bx, okx = _slab_axis(gx, dx, idx, W)
+    ay, by, oky = _slab_axis(gy, dy, idy, H)
+    if not (okx and oky):
+        return False, 0.0, 0.0, 0, 0
+    t = max(0.0, ax, ay)
+    if t >= min(bx, by) or t >= R:
+        return False, 0.0, 0.0, 0, 0
+    if ax >= ay:  # entered through an x face
+        ix = 0 if dx >= 0.0 else W - 1
+        iy = min(max(int(math.floor(gy + t * dy)), 0), H - 1)
+    else:
+        iy = 0 if dy >= 0.0 else H - 1
+        ix = min(max(int(math.floor(gx + t * dx)), 0), W - 1)
+    return True, t, min(R, bx, by), ix, iy
+
+
+@njit(inline="always")
 def _exit_face_t(i, g, forward, idv):  # pragma: no cover - compiled
     # parameter at which the ray leaves cell i through its face on the far side
     return ((i + 1 if forward else i) - g) * idv
@@ -414,39 +450,9 @@ def _cast_one(flat, ps, wide_off, tall_off, A, H, W, gx, gy, dx, dy, R):  # prag
         iy = int(gy)
         tl = min(R, _exit_t(gx, dx, idx, W), _exit_t(gy, dy, idy, H))
     else:
-        # slab intersection of the ray with the box [0, W] x [0, H]
-        if dx > 0.0:
-            ax = (0.0 - gx) * idx
-            bx = (W - gx) * idx
-        elif dx < 0.0:
-            ax = (W - gx) * idx
-            bx = (0.0 - gx) * idx
-        elif 0.0 <= gx < W:
-            ax = -_INF
-            bx = _INF
-        else:
+        ok, t, tl, ix, iy = _slab_entry(W, H, gx, gy, dx, dy, idx, idy, R)
+        if not ok:
             return -1.0
-        if dy > 0.0:
-            ay = (0.0 - gy) * idy
-            by = (H - gy) * idy
-        elif dy < 0.0:
-            ay = (H - gy) * idy
-            by = (0.0 - gy) * idy
-        elif 0.0 <= gy < H:
-            ay = -_INF
-            by = _INF
-        else:
-            return -1.0
-        t = max(0.0, ax, ay)
-        if t >= min(bx, by) or t >= R:
-            return -1.0
-        tl = min(R, bx, by)
-        if ax >= ay:  # entered through an x face
-            ix = 0 if px else W - 1
-            iy = min(max(int(math.floor(gy + t * dy)), 0), H - 1)
-        else:
-            iy = 0 if py else H - 1
-            ix = min(max(int(math.floor(gx + t * dx)), 0), W - 1)
     tmx = _exit_face_t(ix, gx, px, idx)
     tmy = _exit_face_t(iy, gy, py, idy)
     base, lbase, long_x = _planes(dx, dy, ps, wide_off, tall_off)
