@@ -204,7 +204,7 @@ def _particles(pose, n, rng):
 def time_numba(mcl: MCL, pose, scan, n, reps, rng):
     st = mcl.init_pose(pose, (0.01, 0.01, 0.0025), rng, n=n)
     odo = np.zeros(3)
-    full, phases = [], []
+    full, phases, cpu = [], [], []
     from pfslam.geometry import compose
 
     for i in range(reps + 3):
@@ -219,26 +219,32 @@ def time_numba(mcl: MCL, pose, scan, n, reps, rng):
             n_updates=1,
         )
         odo2 = compose(odo, INC)
+        c0 = time.thread_time()
         t0 = time.perf_counter()
         st2, est = mcl.step(st, scan, odo2, rng)
         dt = time.perf_counter() - t0
+        dc = time.thread_time() - c0
         if i >= 3:  # skip compilation and warm-up
             tm = est.extra["timings"]
             full.append(dt)
+            cpu.append(dc)
             phases.append(tm["motion"] + tm["weighting"] + tm["resampling"])
-    return float(np.median(full)), float(np.median(phases))
+    return float(np.median(full)), float(np.median(phases)), float(np.median(cpu))
 
 
 def time_numpy(update, pose, n, reps, rng):
-    ts = []
+    """Median wall and thread-CPU seconds of the NumPy update."""
+    ts, cs = [], []
     for i in range(reps + 1):
         p = _particles(pose, n, rng)
         lw = np.full(n, -math.log(n))
+        c0 = time.thread_time()
         t0 = time.perf_counter()
         update(p, lw, INC, rng)
         if i >= 1:
             ts.append(time.perf_counter() - t0)
-    return float(np.median(ts))
+            cs.append(time.thread_time() - c0)
+    return float(np.median(ts)), float(np.median(cs))
 
 
 def run(reps: int = 30) -> dict:
@@ -258,11 +264,11 @@ def run(reps: int = 30) -> dict:
         resample_interval=1,
         alpha_fast=0.0,
     )
-    full, ph = time_numba(mcl, pose, scan, 5000, reps, rng)
+    full, ph, cpu = time_numba(mcl, pose, scan, 5000, reps, rng)
     r, a, zmax = mcl.select_beams(scan)
     tab, outside = mcl.weigher.table(zmax)
     view: MapView = mcl.view
-    t_np = time_numpy(
+    t_np, c_np = time_numpy(
         lambda p, lw, rel, g: np_update(
             p, lw, rel, lambda q: np_field_loglik(q, r, a, tab, view.resolution, view.origin, outside), g
         ),
@@ -283,6 +289,10 @@ def run(reps: int = 30) -> dict:
     out["lf_5000x60_step_ms_incl_estimate"] = round(1000 * full, 3)
     out["lf_5000x60_numpy_update_ms"] = round(1000 * t_np, 3)
     out["lf_speedup_vs_numpy"] = round(t_np / ph, 1)
+    # thread CPU time (wall times inflate on a loaded machine): whole step vs the NumPy update
+    out["lf_5000x60_step_cpu_ms"] = round(1000 * cpu, 3)
+    out["lf_5000x60_numpy_update_cpu_ms"] = round(1000 * c_np, 3)
+    out["lf_speedup_vs_numpy_cpu"] = round(c_np / cpu, 1)
     out["lf_beams_used"] = int(r.shape[0])
     # ---- beam model, 2000 x 60
     bm = BeamModel(
@@ -299,12 +309,12 @@ def run(reps: int = 30) -> dict:
         resample_interval=1,
         alpha_fast=0.0,
     )
-    full_b, ph_b = time_numba(mcl_b, pose, scan, 2000, reps, rng)
+    full_b, ph_b, cpu_b = time_numba(mcl_b, pose, scan, 2000, reps, rng)
     rb, ab, zb = mcl_b.select_beams(scan)
     prm = mcl_b.weigher.params.as_array()
     vb = mcl_b.view
     dcell = np_cell_distance(vb.occupied)
-    t_np_b = time_numpy(
+    t_np_b, c_np_b = time_numpy(
         lambda p, lw, rel, g: np_update(
             p, lw, rel, lambda q: np_beam_loglik(q, rb, ab, dcell, vb.resolution, vb.origin, zb, prm), g
         ),
@@ -329,6 +339,9 @@ def run(reps: int = 30) -> dict:
     out["beam_2000x60_step_ms_incl_estimate"] = round(1000 * full_b, 3)
     out["beam_2000x60_numpy_update_ms"] = round(1000 * t_np_b, 3)
     out["beam_speedup_vs_numpy"] = round(t_np_b / ph_b, 1)
+    out["beam_2000x60_step_cpu_ms"] = round(1000 * cpu_b, 3)
+    out["beam_2000x60_numpy_update_cpu_ms"] = round(1000 * c_np_b, 3)
+    out["beam_speedup_vs_numpy_cpu"] = round(c_np_b / cpu_b, 1)
     out["targets"] = {
         "lf<=10ms": ph <= 0.010,
         "beam<=20ms": ph_b <= 0.020,

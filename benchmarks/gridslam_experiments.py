@@ -10,9 +10,15 @@ that ran it (every run is its own process, so the peaks do not mix).
 Usage::
 
     python benchmarks/gridslam_experiments.py --dataset semi/intel --seeds 0 1 2 --particles 30 \\
-        --out out/gridslam_intel.json [--set ogain=3 lsigma=0.075 ...] [--data ROOT]
+        --out out/gridslam_intel.json [--set ogain=3 lsigma=0.075 ...] [--data ROOT] \\
+        [--backend graph] [--map-png docs/gridslam]
+
+``--map-png DIR`` writes the first seed's map, ``DIR/<site>.png`` (small, with the path).
 
 ``--set`` overrides :class:`~pfslam.slam.gridslam.GridSLAMParams` fields (``name=value``).
+``--backend graph`` also runs the optional laser loop-closure / pose-graph back end
+(:func:`pfslam.slam.graph.refine_trajectory`) on each run's trajectory and reports its relation errors
+(``relations_graph``) beside the filter's own (``relations``), which stay the pure-RBPF figures.
 """
 
 from __future__ import annotations
@@ -42,6 +48,38 @@ def _parse_value(text: str) -> Any:
     return text
 
 
+def save_map_picture(slam, poses, path: Path, title: str, max_px: int = 900) -> None:
+    """A small PNG of the chosen particle's map (free white, occupied black, unknown grey) with its path.
+
+    Cells are pooled in blocks so that the longer side has at most ``max_px`` pixels (a block is
+    occupied if any of its cells is, unknown if all are)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    prob, origin, res = slam.map_probability()
+    occ = np.nan_to_num(prob, nan=-1.0) >= slam.params.occ_thresh
+    known = np.isfinite(prob)
+    k = max(1, int(np.ceil(max(prob.shape) / max_px)))
+    H, W = (prob.shape[0] // k) * k, (prob.shape[1] // k) * k
+    occ_b = occ[:H, :W].reshape(H // k, k, W // k, k).any(axis=(1, 3))
+    known_b = known[:H, :W].reshape(H // k, k, W // k, k).any(axis=(1, 3))
+    img = np.where(occ_b, 0.0, np.where(known_b, 1.0, 0.75))
+    ext = (origin[0], origin[0] + W * res, origin[1], origin[1] + H * res)
+    fig, ax = plt.subplots(figsize=(6, 6 * H / max(W, 1)) if W >= H else (6 * W / max(H, 1), 6), dpi=110)
+    ax.imshow(img, cmap="gray", vmin=0, vmax=1, origin="lower", extent=ext, interpolation="nearest")
+    ax.plot(poses[:, 0], poses[:, 1], "-", color="tab:red", lw=0.4, alpha=0.7)
+    ax.set_title(title, fontsize=8)
+    ax.tick_params(labelsize=6)
+    ax.set_xlabel("x [m]", fontsize=7)
+    ax.set_ylabel("y [m]", fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def _relations_for(dataset: str, data: str | None):
     from pfslam.datasets import read_relations, registry
 
@@ -56,7 +94,8 @@ def _relations_for(dataset: str, data: str | None):
 
 
 def run_one(dataset: str, seed: int, particles: int, overrides: dict[str, Any], data: str | None,
-            sim_seed: int, max_scans: int | None) -> dict[str, Any]:  # fmt: skip
+            sim_seed: int, max_scans: int | None, backend: str = "none",
+            map_png: Path | None = None) -> dict[str, Any]:  # fmt: skip
     """One run in this process; returns its figures."""
     from pfslam.datasets import open_laser_log
     from pfslam.eval import ate, relation_error
@@ -110,6 +149,31 @@ def run_one(dataset: str, seed: int, particles: int, overrides: dict[str, Any], 
         out["relations"]["n_over_0.5m"] = int(np.count_nonzero(re.trans > 0.5))
         odo = relation_error(res.timestamps, np.array([s.odom_pose for s in scans]), rels)
         out["relations_odometry"] = odo.summary()
+    if map_png is not None:
+        name = dataset.split("/")[-1]
+        rr = out.get("relations")
+        title = f"{name}: grid SLAM, {particles} particles, seed {seed}" + (
+            f" (relation error {rr['trans_mean']:.3f} m, max {rr['trans_max']:.2f} m)" if rr else ""
+        )
+        save_map_picture(slam, res.poses, Path(map_png) / f"{name}.png", title)
+    if backend == "graph":
+        from pfslam.slam.graph import refine_trajectory
+
+        tb, cb = time.perf_counter(), time.thread_time()
+        refined, info = refine_trajectory(scans[: res.n_scans], res.poses)
+        out["backend"] = {
+            "name": "graph",
+            "wall_s": time.perf_counter() - tb,
+            "cpu_s": time.thread_time() - cb,
+            "loops": int(len(info.loops)),
+        }
+        if rels is not None:
+            rg = relation_error(res.timestamps, refined, rels)
+            out["relations_graph"] = rg.summary()
+            out["relations_graph"]["n_over_0.3m"] = int(np.count_nonzero(rg.trans > 0.3))
+            out["relations_graph"]["n_over_0.5m"] = int(np.count_nonzero(rg.trans > 0.5))
+        if truth is not None:
+            out["ate_graph"] = ate(res.timestamps, refined, truth[0], truth[1]).summary()
     if truth is not None:
         a = ate(res.timestamps, res.poses, truth[0], truth[1]).summary()
         o = ate(truth[0], truth[2], truth[0], truth[1]).summary()
@@ -136,6 +200,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", default=None, help="data root")
     ap.add_argument("--out", type=Path, default=None, help="JSON output (default: print only)")
     ap.add_argument("--inline", action="store_true", help="run in this process (no per-run peak memory)")
+    ap.add_argument(
+        "--backend",
+        choices=["none", "graph"],
+        default="none",
+        help="also run the pose-graph back end and report its figures beside the filter's",
+    )
+    ap.add_argument("--map-png", type=Path, default=None, metavar="DIR", help="write DIR/<site>.png (map)")
     a = ap.parse_args(argv)
     overrides = {}
     for item in a.set:
@@ -145,7 +216,8 @@ def main(argv: list[str] | None = None) -> int:
         overrides[k] = _parse_value(v)
     runs = []
     for seed in a.seeds:
-        args = (a.dataset, seed, a.particles, overrides, a.data, a.sim_seed, a.max_scans)
+        args = (a.dataset, seed, a.particles, overrides, a.data, a.sim_seed, a.max_scans, a.backend,
+                a.map_png if seed == a.seeds[0] else None)  # fmt: skip
         if a.inline:
             r = run_one(*args)
         else:
@@ -164,6 +236,11 @@ def main(argv: list[str] | None = None) -> int:
             short["rel"] = (
                 f"{rr['trans_mean']:.4f} +- {rr['trans_std']:.4f} m, max {rr['trans_max']:.3f}, "
                 f"{rr['rot_mean_deg']:.3f} deg, >0.3m: {rr['n_over_0.3m']}"
+            )
+        if "relations_graph" in r:
+            rg = r["relations_graph"]
+            short["rel_graph"] = (
+                f"{rg['trans_mean']:.4f} +- {rg['trans_std']:.4f} m, max {rg['trans_max']:.3f}"
             )
         if "ate" in r:
             short["ate_rmse"] = r["ate"]["ate_rmse"]

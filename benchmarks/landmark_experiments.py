@@ -40,6 +40,8 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 ALGOS = ("ekf", "fastslam1", "fastslam2", "fastslam2-unknown")
+#: EKF localization on the surveyed map (not SLAM): what the odometry and the sensor allow at best.
+BOUND = "localization-true-map"
 
 
 def _make(algo: str, n_particles: int):
@@ -62,8 +64,34 @@ def _run(slam, log, seed: int):
     return slam.run(log, np.random.default_rng(seed))
 
 
+def _true_map_localization(log):
+    """EKF on ``log`` with the surveyed landmarks as a fixed map; ``(odom_times, trajectory)``."""
+    from pfslam.slam.ekf_slam import EKFSLAM
+    from pfslam.slam.frontends.base import trajectory_at_odometry
+
+    slam = EKFSLAM()
+    L = len(log.gt_landmark_ids)
+    st = slam.initial_state(log.initial_pose, capacity=L)
+    st.mean[3 : 3 + 2 * L] = log.gt_landmarks.ravel()
+    for k in range(L):
+        st.cov[3 + 2 * k, 3 + 2 * k] = st.cov[4 + 2 * k, 4 + 2 * k] = 1e-10
+        st.ids[k] = log.gt_landmark_ids[k]
+        st.slot_of[int(log.gt_landmark_ids[k])] = k
+    st.n_landmarks = L
+    poses = np.empty((log.n_steps, 3))
+    for s in range(log.n_steps):
+        if s > 0:
+            slam.predict(st, log.motion[s], log.motion_cov[s])
+        z, R, ids = log.observations(s)
+        slam.update(st, z, R, ids)
+        poses[s] = st.mean[:3]
+    return log.odom_times, trajectory_at_odometry(log, poses)
+
+
 def mrclam(args) -> dict:
-    from pfslam.datasets.mrclam import read_mrclam
+    import dataclasses
+
+    from pfslam.datasets.mrclam import label_mismatches, read_mrclam
     from pfslam.datasets.registry import resolve
     from pfslam.slam.frontends.evaluation import landmark_error, trajectory_error
     from pfslam.slam.frontends.mrclam import mrclam_log
@@ -71,68 +99,105 @@ def mrclam(args) -> dict:
     rows = []
     for name in args.datasets.split(","):
         data = read_mrclam(resolve(name, args.data))
+        swaps = label_mismatches(data)  # for the true-map bound only (SLAM needs no survey labels)
         for robot in [r.number for r in data.robots]:
             log = mrclam_log(data, robot)
             duration = float(log.odom_times[-1] - log.odom_times[0])
+            if args.bound:
+                ids = np.array([swaps.get(int(i), int(i)) for i in log.ids], dtype=np.int64)
+                t, tr = _true_map_localization(dataclasses.replace(log, ids=ids))
+                te = trajectory_error(t, tr, log.gt_times, log.gt_poses)
+                rows.append(
+                    {"dataset": name, "robot": robot, "algorithm": BOUND, "seed": 0, "ate": te.rmse,
+                     "ate_max": float(te.error_xy.max()), "landmark_rmse": float("nan")}
+                )  # fmt: skip
+                print(f"{name:13s} robot {robot} {BOUND:18s} ATE {te.rmse:6.3f} m", flush=True)
             for algo in args.algorithms.split(","):
-                slam = _make(algo, args.particles)
-                t0 = time.perf_counter()
-                res = _run(slam, log, args.seed)
-                wall = time.perf_counter() - t0
-                te = trajectory_error(res.odom_times, res.trajectory, log.gt_times, log.gt_poses)
-                le = landmark_error(
-                    res.landmarks, log.gt_landmarks, transform=te.transform, ids=res.landmark_ids,
-                    truth_ids=log.gt_landmark_ids,
-                )
-                row = {
-                    "dataset": name,
-                    "robot": robot,
-                    "algorithm": algo,
-                    "ate": te.rmse,
-                    "ate_max": float(te.error_xy.max()),
-                    "heading_rmse_deg": te.summary()["heading_rmse_deg"],
-                    "landmark_rmse": le.rmse,
-                    "landmarks": int(res.landmarks.shape[0]),
-                    "matched": int(le.pairs.shape[0]),
-                    "unmatched_estimates": int(le.unmatched_estimates.size),
-                    "unmatched_truth": int(le.unmatched_truth.size),
-                    "steps": int(log.n_steps),
-                    "wall_s": wall,
-                    "real_time_factor": duration / wall,
-                }
-                rows.append(row)
-                print(
-                    f"{name:13s} robot {robot} {algo:18s} ATE {te.rmse:6.3f} m  landmarks {le.rmse:6.3f} m "
-                    f"({le.pairs.shape[0]} matched, {le.unmatched_estimates.size} unmatched)  "
-                    f"{wall:6.1f} s ({duration / wall:5.0f}x real time)",
-                    flush=True,
-                )
-    return {"rows": rows, "particles": args.particles, "seed": args.seed}
+                n_seeds = 1 if algo.startswith("ekf") else args.seeds
+                seeds = list(range(args.seed, args.seed + n_seeds))
+                for seed in seeds:
+                    slam = _make(algo, args.particles)
+                    t0 = time.perf_counter()
+                    c0 = time.thread_time()
+                    res = _run(slam, log, seed)
+                    cpu = time.thread_time() - c0
+                    wall = time.perf_counter() - t0
+                    te = trajectory_error(res.odom_times, res.trajectory, log.gt_times, log.gt_poses)
+                    tl = trajectory_error(
+                        res.odom_times, res.trajectory, log.gt_times, log.gt_poses, align="lsq"
+                    )
+                    le = landmark_error(
+                        res.landmarks,
+                        log.gt_landmarks,
+                        transform=te.transform,
+                        ids=res.landmark_ids,
+                        truth_ids=log.gt_landmark_ids,
+                    )
+                    rows.append(
+                        {
+                            "dataset": name,
+                            "robot": robot,
+                            "algorithm": algo,
+                            "seed": seed,
+                            "ate": te.rmse,
+                            "ate_lsq": tl.rmse,
+                            "ate_max": float(te.error_xy.max()),
+                            "heading_rmse_deg": te.summary()["heading_rmse_deg"],
+                            "landmark_rmse": le.rmse,
+                            "landmarks": int(res.landmarks.shape[0]),
+                            "matched": int(le.pairs.shape[0]),
+                            "unmatched_estimates": int(le.unmatched_estimates.size),
+                            "unmatched_truth": int(le.unmatched_truth.size),
+                            "steps": int(log.n_steps),
+                            "wall_s": wall,
+                            "cpu_s": cpu,
+                            "real_time_factor": duration / wall,
+                            "real_time_factor_cpu": duration / max(cpu, 1e-9),
+                        }
+                    )
+                    print(
+                        f"{name:13s} robot {robot} {algo:18s} seed {seed} ATE {te.rmse:6.3f} m "
+                        f"(lsq {tl.rmse:.3f}) landmarks {le.rmse:6.3f} m ({le.pairs.shape[0]} matched, "
+                        f"{le.unmatched_estimates.size} unmatched)  {wall:6.1f} s wall, {cpu:6.1f} s CPU "
+                        f"({duration / max(cpu, 1e-9):5.0f}x real time)",
+                        flush=True,
+                    )
+    return {"rows": rows, "particles": args.particles, "seed": args.seed, "seeds": args.seeds}
 
 
 def _mrclam_table(res: dict) -> str:
+    """Per robot: median over seeds (FastSLAM) of ATE / landmark RMSE, with the ATE range."""
     rows = res["rows"]
     algos = list(dict.fromkeys(r["algorithm"] for r in rows))
     head = "| dataset | robot | " + " | ".join(f"{a} ATE / landmarks [m]" for a in algos) + " |"
     lines = [head, "|" + "---|" * (2 + len(algos))]
     keys = list(dict.fromkeys((r["dataset"], r["robot"]) for r in rows))
-    by = {(r["dataset"], r["robot"], r["algorithm"]): r for r in rows}
+    per: dict[tuple, tuple[float, float]] = {}
     for ds, rb in keys:
         cells = []
         for a in algos:
-            r = by.get((ds, rb, a))
-            cells.append("" if r is None else f"{r['ate']:.3f} / {r['landmark_rmse']:.3f}")
+            sel = [r for r in rows if (r["dataset"], r["robot"], r["algorithm"]) == (ds, rb, a)]
+            if not sel:
+                cells.append("")
+                continue
+            ate = np.array([r["ate"] for r in sel])
+            lm = np.array([r["landmark_rmse"] for r in sel])
+            per[(ds, rb, a)] = (float(np.median(ate)), float(np.median(lm)))
+            cell = f"{np.median(ate):.3f}" + ("" if np.isnan(lm).all() else f" / {np.median(lm):.3f}")
+            if ate.size > 1:
+                cell += f" ({ate.min():.2f}-{ate.max():.2f})"
+            cells.append(cell)
         lines.append(f"| {ds} | {rb} | " + " | ".join(cells) + " |")
     for a in algos:
-        sel = [r for r in rows if r["algorithm"] == a]
-        ate = np.array([r["ate"] for r in sel])
-        lm = np.array([r["landmark_rmse"] for r in sel])
-        rtf = np.median([r["real_time_factor"] for r in sel])
-        lines.append(
-            f"| **median** {a} | | ATE {np.median(ate):.3f}, landmarks {np.median(lm):.3f}; "
-            f"ATE <= 0.15 m: {int(np.sum(ate <= 0.15))}/{ate.size}, landmarks <= 0.10 m: "
-            f"{int(np.sum(lm <= 0.10))}/{lm.size}; real time x{rtf:.0f} |"
-        )
+        vals = np.array([v for k, v in per.items() if k[2] == a])
+        ate, lm = vals[:, 0], vals[:, 1]
+        text = f"ATE {np.median(ate):.3f}, ATE <= 0.15 m: {int(np.sum(ate <= 0.15))}/{ate.size}"
+        if np.isfinite(lm).any():
+            text += f"; landmarks {np.nanmedian(lm):.3f}, <= 0.10 m: {int(np.sum(lm <= 0.10))}/{lm.size}"
+        rtf = [r["real_time_factor_cpu"] for r in rows if r["algorithm"] == a and "real_time_factor_cpu" in r]
+        if rtf:
+            text += f"; real time x{np.median(rtf):.0f} (CPU)"
+        lines.append(f"| **median** {a} | | {text} |")
     return "\n".join(lines) + "\n"
 
 
@@ -251,6 +316,8 @@ def main(argv=None) -> int:
     ap.add_argument("--datasets", default="mrclam6,mrclam1-50hz,mrclam2-50hz")
     ap.add_argument("--algorithms", default=",".join(ALGOS))
     ap.add_argument("--fastslam", action="store_true", help="victoria: also run FastSLAM 2.0")
+    ap.add_argument("--seeds", type=int, default=1, help="mrclam: FastSLAM runs per robot, from --seed")
+    ap.add_argument("--bound", action="store_true", help="mrclam: also EKF localization on the surveyed map")
     ap.add_argument("--runs", type=int, default=50)
     ap.add_argument("--steps", type=int, default=150)
     args = ap.parse_args(argv)

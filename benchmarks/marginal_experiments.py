@@ -33,9 +33,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from pfslam.filters import AuxiliaryParticleFilter, ParticleFilter, ParticleState
-from pfslam.filters.kernels_n2 import CallableKernel, GaussianKernel, ScalarGaussianKernel
+from pfslam.filters.kernels_n2 import (
+    CallableKernel,
+    GaussianKernel,
+    ScalarGaussianKernel,
+    quantize_variances,
+)
 from pfslam.filters.marginal import MarginalParticleFilter
 from pfslam.filters.score import LinearGaussianAR1, MarginalScore, PathScore, PowerStep, recursive_mle
 
@@ -56,7 +62,8 @@ class Kitagawa:
     """x_t = x/2 + 25 x / (1 + x^2) + 8 cos(1.2 t) + v, v ~ N(0, 10); y = x^2 / 20 + w, w ~ N(0, 1).
 
     Control = t.  Proposal: an EKF step linearized at each particle's predicted mean (a 1-D
-    Gaussian with a variance per particle); first-stage weights: its predictive likelihood.
+    Gaussian with a variance per particle, rounded to the geometric grid ``1.5^k`` so that the
+    mixture has a fast sum); first-stage weights: its predictive likelihood.
     """
 
     Q = 10.0
@@ -84,8 +91,10 @@ class Kitagawa:
         return m, S, m + K * (float(y) - m * m / 20.0), self.Q * self.R / S
 
     def proposal(self, particles, t, y):
+        # EKF variances rounded to the grid 1.5^k (nearest in log space): a valid proposal whose
+        # mixture density has a fast sum (one grid per level, ~10 levels)
         _, _, mean, var = self._ekf(particles, t, y)
-        return ScalarGaussianKernel(mean, var)
+        return ScalarGaussianKernel(mean, quantize_variances(var, 1.5))
 
     def log_aux(self, particles, t, y):
         m, S, _, _ = self._ekf(particles, t, y)
@@ -99,6 +108,24 @@ class Kitagawa:
             x[t] = self.f(x[t - 1], t) + math.sqrt(self.Q) * rng.standard_normal()
             y[t - 1] = x[t] ** 2 / 20.0 + math.sqrt(self.R) * rng.standard_normal()
         return x, y
+
+
+@njit(cache=True)
+def _sv_modes(mu, k):  # pragma: no cover - compiled
+    """Damped Newton steps (at most 12) on -(x - mu)^2 / 2 - x / 2 - k exp(-x) / 2 from x = mu."""
+    x = mu.copy()
+    prec = np.empty_like(mu)
+    for i in range(mu.shape[0]):
+        xi = mu[i]
+        for _ in range(12):
+            e = k * math.exp(-xi)
+            step = min(3.0, max(-3.0, (-(xi - mu[i]) - 0.5 + 0.5 * e) / (1.0 + 0.5 * e)))
+            xi += step
+            if abs(step) < 1e-12:  # converged (quadratically); the function is concave
+                break
+        x[i] = xi
+        prec[i] = 1.0 + 0.5 * k * math.exp(-xi)
+    return x, prec
 
 
 class StochasticVolatility:
@@ -125,14 +152,14 @@ class StochasticVolatility:
 
     def _modes(self, particles, y):
         """Mode and curvature of prior x likelihood for each particle (damped Newton, concave)."""
+        key = (float(y), particles.shape[0], float(particles[0, 0]), float(particles[:, 0].sum()))
+        cache = self.__dict__.get("_mode_cache")
+        if cache is not None and cache[0] == key:  # proposal and log_aux of one step share them
+            return cache[1]
         mu = self.phi * particles[:, 0]
-        k = float(y) ** 2 / self.beta2
-        x = mu.copy()
-        for _ in range(12):
-            e = k * np.exp(-x)
-            h = -(x - mu) - 0.5 + 0.5 * e
-            x = x + np.clip(h / (1.0 + 0.5 * e), -3.0, 3.0)
-        return mu, x, 1.0 + 0.5 * k * np.exp(-x)
+        x, prec = _sv_modes(np.ascontiguousarray(mu), float(y) ** 2 / self.beta2)
+        self._mode_cache = (key, (mu, x, prec))
+        return mu, x, prec
 
     def proposal(self, particles, t, y):
         # per-particle Laplace modes; one shared variance: the median curvature, capped at 1.5
@@ -186,7 +213,7 @@ def _run_filter(
             st = s
     else:
         marginal = kind != "pf-adapted"
-        method = "exact" if N <= 1000 else "auto"
+        method = "exact" if N < 1000 else "auto"  # fast sums (rtol 1e-4) from N = 1000 on
         pf = MarginalParticleFilter(model, auxiliary=(kind == "ampf"), marginal=marginal, method=method)
         st = ParticleState.initial(x0)
         means = np.empty(T)
@@ -198,7 +225,7 @@ def _run_filter(
 
 def cmd_filters(args) -> dict:
     models = {"kitagawa": (Kitagawa(), 100), "sv": (StochasticVolatility(), 1000)}
-    kinds = ["bootstrap", "apf", "pf-adapted", "mpf", "ampf"]
+    kinds = args.kinds or ["bootstrap", "apf", "pf-adapted", "mpf", "ampf"]
     Ns = [int(n) for n in args.N]
     n_runs = [int(r) for r in args.runs]
     if len(n_runs) == 1:
@@ -221,21 +248,81 @@ def cmd_filters(args) -> dict:
                     means.append(m)
                     walls.append(w)
                     cpus.append(c)
-                lls_a, means_a = np.array(lls), np.array(means)
-                rec = {
-                    "runs": runs,
-                    "ll_mean": float(lls_a.mean()),
-                    "ll_var": float(lls_a.var(ddof=1)),
-                    "mean_var": float(means_a.var(axis=0, ddof=1).mean()),
-                    "wall_s": float(np.mean(walls)),
-                    "cpu_s": float(np.mean(cpus)),
-                }
-                rec["ll_var_x_cpu"] = rec["ll_var"] * rec["cpu_s"]
-                rec["mean_var_x_cpu"] = rec["mean_var"] * rec["cpu_s"]
+                    if args.tag and (r + 1) % 10 == 0 and r + 1 < runs:  # checkpoint of long jobs
+                        res[f"{kind}@{N}"] = _filter_record(lls, means, walls, cpus)
+                        out["runs"][name] = res
+                        ckpt = Path(args.out) / f"marginal_filters{args.tag}.json"
+                        ckpt.parent.mkdir(parents=True, exist_ok=True)
+                        ckpt.write_text(json.dumps(out))
+                rec = _filter_record(lls, means, walls, cpus)
                 res[f"{kind}@{N}"] = rec
-                print(name, kind, N, json.dumps({k: round(v, 5) for k, v in rec.items()}), flush=True)
+                show = {k: round(v, 5) for k, v in rec.items() if k != "ll"}
+                print(name, kind, N, json.dumps(show), flush=True)
         out["runs"][name] = res
     return out
+
+
+def _filter_record(lls: list, means: list, walls: list, cpus: list) -> dict:
+    lls_a, means_a = np.array(lls), np.array(means)
+    rec = {
+        "runs": len(lls),
+        "ll_mean": float(lls_a.mean()),
+        "ll_var": float(lls_a.var(ddof=1)),
+        "mean_var": float(means_a.var(axis=0, ddof=1).mean()),
+        "wall_s": float(np.mean(walls)),
+        "cpu_s": float(np.mean(cpus)),
+    }
+    rec["ll"] = [float(v) for v in lls_a]
+    rec["ll_var_x_cpu"] = rec["ll_var"] * rec["cpu_s"]
+    rec["mean_var_x_cpu"] = rec["mean_var"] * rec["cpu_s"]
+    return rec
+
+
+_KIND_NAMES = {
+    "bootstrap": "bootstrap PF",
+    "apf": "auxiliary PF (Pitt & Shephard)",
+    "pf-adapted": "path-space PF, adapted proposal",
+    "mpf": "MPF, adapted proposal",
+    "ampf": "auxiliary MPF",
+}
+
+
+def merge_filters(out: Path) -> dict:
+    """Merge ``marginal_filters_*.json`` (tagged jobs) into ``marginal_filters.json``; print tables."""
+    merged: dict = {"runs": {}}
+    for f in sorted(out.glob("marginal_filters_*.json")):
+        for model, res in json.loads(f.read_text())["runs"].items():
+            merged["runs"].setdefault(model, {}).update(res)
+    (out / "marginal_filters.json").write_text(json.dumps(merged, indent=1))
+    rng = np.random.default_rng(0)
+    for model, res in merged["runs"].items():
+        Ns = sorted({int(k.split("@")[1]) for k in res})
+        print(f"\n{model}: Var log p_hat [90% bootstrap CI] / mean_t Var E[x_t|y] / CPU s per run (runs)")
+        print("| method | " + " | ".join(f"N = {N:,}" for N in Ns) + " |")
+        print("|---" * (len(Ns) + 1) + "|")
+        for kind, label in _KIND_NAMES.items():
+            cells = []
+            for N in Ns:
+                r = res.get(f"{kind}@{N}")
+                if r is None:
+                    cells.append("-")
+                    continue
+                ll = np.array(r["ll"])
+                bs = [np.var(ll[rng.integers(0, ll.size, ll.size)], ddof=1) for _ in range(500)]
+                lo, hi = np.quantile(bs, [0.05, 0.95])
+                v = f"{r['ll_var']:.3g} [{lo:.3g}, {hi:.3g}]"
+                cells.append(f"{v} / {r['mean_var']:.3g} / {r['cpu_s']:.3g} ({r['runs']})")
+            print(f"| {label} | " + " | ".join(cells) + " |")
+        print(f"\n{model}, equal time: Var x CPU s (log-lik / filtered mean), lower is better")
+        print("| method | " + " | ".join(f"N = {N:,}" for N in Ns) + " |")
+        print("|---" * (len(Ns) + 1) + "|")
+        for kind, label in _KIND_NAMES.items():
+            cells = []
+            for N in Ns:
+                r = res.get(f"{kind}@{N}")
+                cells.append("-" if r is None else f"{r['ll_var_x_cpu']:.3g} / {r['mean_var_x_cpu']:.3g}")
+            print(f"| {label} | " + " | ".join(cells) + " |")
+    return merged
 
 
 # ============================================================================================
@@ -262,9 +349,120 @@ def _score_curves(method: str, N: int, runs: int, y: np.ndarray, every: int) -> 
     return np.array(out)
 
 
+def _systematic_rows(W: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Systematic resampling of every row of ``W (R, N)`` at once: indices ``(R, N)``."""
+    R, N = W.shape
+    cum = np.cumsum(W, axis=1)
+    cum /= cum[:, -1:]
+    cum[:, -1] = 1.0
+    u = (rng.random((R, 1)) + np.arange(N)[None, :]) / N
+    rows = np.arange(R)[:, None]
+    idx = np.searchsorted((cum + rows).ravel(), (u + rows).ravel(), side="right").reshape(R, N)
+    return np.minimum(idx - rows * N, N - 1)
+
+
+def _score_curves_batched(
+    method: str, N: int, runs: int, y: np.ndarray, every: int, model: LinearGaussianAR1, seed: int = 20_000
+) -> np.ndarray:
+    """:func:`_score_curves` for the AR(1) + noise model, all runs at once (vectorized over runs).
+
+    The recursions of :class:`MarginalScore` and :class:`PathScore` with the prior proposal and
+    systematic resampling at every step, written for ``(runs, N)`` arrays so that 50 runs cost
+    about one (the library classes run one filter at a time, with per-step overhead that
+    dominates at N = 100).  Same estimators: the experiment checks the means against the exact
+    Kalman score and the variances against the library runs of the previous version.
+    """
+    phi, q, r = model.phi, model.q, model.r
+    rng = np.random.default_rng(seed)
+    x = model.m0 + math.sqrt(model.p0) * rng.standard_normal((runs, N))
+    W = np.full((runs, N), 1.0 / N)
+    beta = np.zeros((runs, N, 3))  # marginal: centred derivative weights; path: alpha (uncentred)
+    score = np.zeros((runs, 3))
+    rec = []
+    for t, yt in enumerate(y, start=1):
+        idx = _systematic_rows(W, rng)
+        anc = np.take_along_axis(x, idx, axis=1)
+        xn = phi * anc + math.sqrt(q) * rng.standard_normal((runs, N))
+        ll = -0.5 * (yt - xn) ** 2 / r
+        Wn = np.exp(ll - ll.max(axis=1, keepdims=True))
+        Wn /= Wn.sum(axis=1, keepdims=True)
+        gg = -0.5 / r + 0.5 * (yt - xn) ** 2 / r**2  # d/dr log g
+        if method == "marginal":
+            e = xn[:, :, None] - phi * x[:, None, :]  # (R, i, j)
+            lw = np.log(W)[:, None, :] - 0.5 * e * e / q
+            om = np.exp(lw - lw.max(axis=2, keepdims=True))
+            om /= om.sum(axis=2, keepdims=True)
+            u0 = np.einsum("rij,rij->ri", om, e * x[:, None, :] / q + beta[:, None, :, 0])
+            u1 = np.einsum("rij,rij->ri", om, -0.5 / q + 0.5 * e * e / q**2 + beta[:, None, :, 1])
+            u2 = np.einsum("rij,rj->ri", om, beta[:, :, 2])
+            rho = np.stack([u0, u1, u2 + gg], axis=2)
+            rbar = np.einsum("ri,rik->rk", Wn, rho)
+            beta = rho - rbar[:, None, :]
+            score = score + rbar
+        else:
+            e = xn - phi * anc
+            a = np.take_along_axis(beta, idx[:, :, None], axis=1)
+            beta = a + np.stack([e * anc / q, -0.5 / q + 0.5 * e * e / q**2, gg], axis=2)
+            score = np.einsum("ri,rik->rk", Wn, beta)
+        x, W = xn, Wn
+        if t % every == 0:
+            rec.append(score.copy())
+    return np.stack(rec, axis=1)  # (runs, T // every, 3)
+
+
 def _exponents(grid: np.ndarray, v: np.ndarray, lo: int = 500, hi: int = 5000) -> list[float]:
     fit = (grid >= lo) & (grid <= hi)
     return [float(np.polyfit(np.log(grid[fit]), np.log(v[fit, k]), 1)[0]) for k in range(v.shape[1])]
+
+
+def _exponent_ci(
+    grid: np.ndarray, curves: np.ndarray, n_boot: int = 1000, seed: int = 0
+) -> list[list[float]]:
+    """90% bootstrap intervals (over runs) of the fitted exponents: ``[[lo, hi]] * P``."""
+    rng = np.random.default_rng(seed)
+    R = curves.shape[0]
+    ex = np.array(
+        [_exponents(grid, curves[rng.integers(0, R, R)].var(axis=0, ddof=1)) for _ in range(n_boot)]
+    )
+    return [[float(a), float(b)] for a, b in zip(*np.nanquantile(ex, [0.05, 0.95], axis=0), strict=True)]
+
+
+def ar1_missing_information(
+    model: LinearGaussianAR1, y: np.ndarray, ts: np.ndarray, n_draws: int = 4000, seed: int = 0
+) -> np.ndarray:
+    """``Var[grad log p(x_{0:t}, y_{1:t}) | y_{1:t}]`` (diagonal) for each ``t`` in ``ts``: ``(len(ts), 3)``.
+
+    The posterior variance of the complete-data score (the *missing information*), from
+    ``n_draws`` exact draws of ``x_{0:t}`` from the smoother (Kalman filter, then backward sampling,
+    Fruhwirth-Schnatter 1994): relative Monte Carlo error about ``sqrt(2 / n_draws)`` (2% at 4000).
+    A path-space score estimate whose ancestral paths have coalesced to one lineage (a draw from
+    approximately the smoother) has this variance: the ceiling of its growth, linear in ``t``.
+    """
+    phi, q, r = model.phi, model.q, model.r
+    yy = np.asarray(y, dtype=np.float64)
+    rng = np.random.default_rng(seed)
+    out = np.empty((len(ts), 3))
+    for n, t in enumerate(ts):
+        T = int(t)
+        mf, Pf, mp, Pp = np.empty(T + 1), np.empty(T + 1), np.empty(T + 1), np.empty(T + 1)
+        mf[0], Pf[0] = model.m0, model.p0
+        for k in range(1, T + 1):
+            mp[k], Pp[k] = phi * mf[k - 1], phi * phi * Pf[k - 1] + q
+            K = Pp[k] / (Pp[k] + r)
+            mf[k], Pf[k] = mp[k] + K * (yy[k - 1] - mp[k]), (1 - K) * Pp[k]
+        x = mf[T] + math.sqrt(Pf[T]) * rng.standard_normal(n_draws)
+        s = np.zeros((3, n_draws))
+        for k in range(T - 1, -1, -1):
+            J = Pf[k] * phi / Pp[k + 1]
+            xk = mf[k] + J * (x - mp[k + 1]) + math.sqrt(Pf[k] * (1 - J * phi)) * rng.standard_normal(n_draws)
+            e = x - phi * xk  # transition noise of step k + 1
+            w = yy[k] - x  # observation noise of y_{k+1}
+            s[0] += e * xk / q
+            s[1] += 0.5 * e * e / q**2 - 0.5 / q
+            s[2] += 0.5 * w * w / r**2 - 0.5 / r
+            x = xk
+        out[n] = s.var(axis=1, ddof=1)
+    return out
 
 
 def cmd_score(args) -> dict:
@@ -283,12 +481,34 @@ def cmd_score(args) -> dict:
         {"T": T, "every": args.every, "runs": args.runs, "t": grid.tolist(), "params": ["phi", "q", "r"]}
     )
     curves = out.setdefault("curves", {})
+    if "missing_information" not in out:
+        out["missing_information"] = ar1_missing_information(model, y, grid).tolist()
+        out["exact_score"] = [model.exact_score(y[: int(t)]).tolist() for t in grid]
+    exact = np.array(out["exact_score"])
     for cfg in args.configs:
         method, n = cfg.split(":")
-        t0 = time.perf_counter()
-        v = _score_curves(method, int(n), args.runs, y, args.every).var(axis=0, ddof=1)
-        curves[cfg] = {"var": v.tolist(), "exponent": _exponents(grid, v), "wall_s": time.perf_counter() - t0}
-        print(cfg, "exponents (phi, q, r):", np.round(curves[cfg]["exponent"], 2), flush=True)
+        t0, c0 = time.perf_counter(), time.process_time()
+        if args.batched:
+            runs = _score_curves_batched(method, int(n), args.runs, y, args.every, model)
+        else:
+            runs = _score_curves(method, int(n), args.runs, y, args.every)
+        v = runs.var(axis=0, ddof=1)
+        z = (runs.mean(axis=0) - exact) / np.sqrt(v / runs.shape[0])  # known answer: Kalman score
+        curves[cfg] = {
+            "var": v.tolist(),
+            "exponent": _exponents(grid, v),
+            "exponent_ci90": _exponent_ci(grid, runs),
+            "mean_minus_exact_z": z.tolist(),
+            "runs": runs.tolist(),
+            "wall_s": time.perf_counter() - t0,
+            "cpu_s": time.process_time() - c0,
+        }
+        print(
+            cfg, "exponents (phi, q, r):", np.round(curves[cfg]["exponent"], 2), curves[cfg]["exponent_ci90"]
+        )
+        print(cfg, "max |z| of mean - exact score:", float(np.abs(z).max()), flush=True)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(out))  # checkpoint after each configuration
     if args.docs:
         _plot_score(out, Path(args.docs) / "marginal_score_variance.png")
     return out
@@ -306,10 +526,17 @@ def _plot_score(out: dict, file: Path) -> None:
         for cfg, c in sorted(out["curves"].items()):
             v = np.array(c["var"])[:, k]
             style = "s-" if cfg.startswith("marginal") else "o-"
-            ax.loglog(grid, v, style, ms=3, label=f"{cfg} (slope {c['exponent'][k]:.2f})")
+            ci = c.get("exponent_ci90")
+            lab = f"{cfg} (slope {c['exponent'][k]:.2f}" + (
+                f" [{ci[k][0]:.2f}, {ci[k][1]:.2f}])" if ci else ")"
+            )
+            ax.loglog(grid, v, style, ms=3, label=lab)
         ref = np.array(next(iter(out["curves"].values()))["var"])[0, k]
         ax.loglog(grid, ref * (grid / grid[0]), "k:", lw=0.8, label="slope 1")
         ax.loglog(grid, ref * (grid / grid[0]) ** 2, "k--", lw=0.8, label="slope 2")
+        if "missing_information" in out:
+            mi = np.array(out["missing_information"])[:, k]
+            ax.loglog(grid, mi, "k-", lw=1.5, alpha=0.5, label="one-lineage ceiling (Kalman smoother)")
         ax.axvspan(500, 5000, color="0.9", zorder=0)
         ticks = [t for t in (250, 500, 1000, 2000, 5000) if grid[0] <= t <= grid[-1]]
         ax.set_xticks(ticks, [str(t) for t in ticks])
@@ -418,8 +645,12 @@ def _room() -> np.ndarray:
     return np.asarray(segs, dtype=np.float64)
 
 
-def _simulate_robot(T: int, truth: RobotModel, rng: np.random.Generator):
-    """Controls (measured increments) and scans; true poses from the motion model."""
+def _simulate_robot(T: int, truth: RobotModel, rng: np.random.Generator, scans: bool = True):
+    """Controls (measured increments) and scans; true poses from the motion model.
+
+    ``scans=False`` skips the scans (``zs`` empty; the poses then differ from those of the same
+    seed with scans, which draw from the same ``rng``).
+    """
     from pfslam.geometry import wrap_angle
 
     safe_lo, safe_hi = np.array([0.8, 0.8]), np.array([9.2, 7.2])
@@ -462,11 +693,120 @@ def _simulate_robot(T: int, truth: RobotModel, rng: np.random.Generator):
             u = np.array([0.0, 0.0, float(np.clip(head, -0.8, 0.8))])
             new = motion.sample(pose[None], u, rng)[0]
         pose = new
-        z = beam.sample(truth.expected(pose[None])[0], rng)
+        if scans:
+            zs.append(beam.sample(truth.expected(pose[None])[0], rng))
         us.append(u)
-        zs.append(z)
         poses.append(pose.copy())
     return us, zs, np.array(poses)
+
+
+def complete_data_alpha_mle(us: list, poses: np.ndarray, alpha0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """MLE of the odometry noise ``alpha`` from the *true* poses, and its relative standard errors.
+
+    The best any estimator of ``alpha`` can do from these controls (the scans add no information
+    about ``alpha`` beyond the poses): its spread over seeds bounds the accuracy of the online
+    estimator from below.  Returns ``(alpha_hat (4,), se of log alpha_hat (4,))``, the standard
+    errors from the observed information (central differences of the analytic gradient).
+    """
+    import scipy.optimize
+
+    from pfslam.models import OdometryMotionModel
+
+    mm = OdometryMotionModel(tuple(alpha0))
+    # the noise values, features and Jacobians do not depend on alpha: compute them once
+    terms = [mm._terms(poses[t + 1], poses[t], u) for t, u in enumerate(us)]
+    ea = np.array([[float(e) for e in tm[0]] for tm in terms])  # (T, 3) forward decomposition
+    eb = np.array([[float(e) for e in tm[1]] for tm in terms])  # (T, 3) backward decomposition
+    feat = np.array([tm[3] for tm in terms])  # (T, 3, 4)
+
+    def nll_grad(la):
+        a = np.exp(la)
+        var = feat @ a + mm.min_var  # (T, 3)
+        ta = (-0.5 * (LOG_2PI + np.log(var) + ea**2 / var)).sum(axis=1)
+        tb = (-0.5 * (LOG_2PI + np.log(var) + eb**2 / var)).sum(axis=1)
+        lse = np.logaddexp(ta, tb)
+        wa, wb = np.exp(ta - lse), np.exp(tb - lse)
+        dv = wa[:, None] * 0.5 * (ea**2 / var - 1) / var + wb[:, None] * 0.5 * (eb**2 / var - 1) / var
+        g = np.einsum("tk,tkp->p", dv, feat)  # the log-Jacobian does not depend on alpha
+        return -float(lse.sum()), -g * a
+
+    r = scipy.optimize.minimize(nll_grad, np.log(alpha0), jac=True, method="L-BFGS-B")
+    H = np.zeros((4, 4))
+    for k in range(4):
+        e = np.zeros(4)
+        e[k] = 1e-4
+        H[:, k] = (nll_grad(r.x + e)[1] - nll_grad(r.x - e)[1]) / 2e-4
+    return np.exp(r.x), np.sqrt(np.diag(np.linalg.inv(0.5 * (H + H.T))))
+
+
+def cmd_robot_info(args) -> dict:
+    """Observed-data information about theta from the scans: the empirical Fisher information.
+
+    The marginal score filter at the *true* parameters (the data of ``robot``, first ``--T``
+    steps): at the truth the score increments ``s_t`` are martingale differences, so
+    ``I_T = sum_t s_t s_t^T`` estimates the information; the standard errors of ``theta`` (logs:
+    relative errors) after 5000 steps are ``sqrt(diag(I_T^-1) T / 5000)``.  Compared with the
+    complete-data standard errors (poses known, ``robot-cd``) they show how much the scans leave
+    unidentified.
+    """
+    alpha = np.array([0.10, 0.02, 0.10, 0.02])
+    z = np.array([0.80, 0.05, 0.05, 0.10])
+    angles = np.linspace(-math.pi, math.pi, 36, endpoint=False)
+    truth = RobotModel(RobotModel.pack(alpha, 0.10, z), _room(), angles, 8.0)
+    us, zs, poses = _simulate_robot(5000, truth, np.random.default_rng(7))
+    T = args.T
+
+    class Init(RobotModel):
+        def initial(self, N, rng):
+            return poses[0] + rng.normal(size=(N, 3)) * np.array([0.05, 0.05, 0.02])
+
+    model = Init(truth.theta, truth.walls, truth.angles, truth.max_range)
+    sf = MarginalScore(model)
+    rng = np.random.default_rng(8)
+    st = sf.initial(args.N, rng)
+    incs = []
+    c0 = time.process_time()
+    for st in sf.run(st, us[:T], zs[:T], rng):  # noqa: B020 - the states are consumed in order
+        incs.append(st.incr_score.copy())
+    S = np.array(incs)
+    info = S.T @ S
+    se5000 = np.sqrt(np.diag(np.linalg.inv(info)) * T / 5000.0)
+    names = ["log a1", "log a2", "log a3", "log a4", "log sigma_hit", "eta_short", "eta_max", "eta_rand"]
+    out = {
+        "T": T,
+        "N": args.N,
+        "names": names,
+        "se_at_5000": se5000.tolist(),
+        "cpu_s": time.process_time() - c0,
+    }
+    print(
+        "observed-data SE after 5000 steps:", dict(zip(names, np.round(se5000, 3), strict=True)), flush=True
+    )
+    return out
+
+
+def cmd_robot_cd(args) -> dict:
+    """Complete-data MLE of alpha over ``--seeds`` simulated trajectories (identifiability of a4)."""
+    alpha = np.array([0.10, 0.02, 0.10, 0.02])
+    z = np.array([0.80, 0.05, 0.05, 0.10])
+    angles = np.linspace(-math.pi, math.pi, 36, endpoint=False)
+    truth = RobotModel(RobotModel.pack(alpha, 0.10, z), _room(), angles, 8.0)
+    rel, ses = [], []
+    for seed in range(args.seeds):
+        us, _, poses = _simulate_robot(args.T, truth, np.random.default_rng(1000 + seed), scans=False)
+        a_hat, se = complete_data_alpha_mle(us, poses, alpha)
+        rel.append(a_hat / alpha - 1.0)
+        ses.append(se)
+        print(f"seed {seed}: rel error {np.round(rel[-1], 3)}  rel SE {np.round(se, 3)}", flush=True)
+    rel_a, se_a = np.array(rel), np.array(ses)
+    out = {
+        "T": args.T, "seeds": args.seeds, "rel_error": rel_a.tolist(), "rel_se": se_a.tolist(),
+        "mean_rel_error": rel_a.mean(axis=0).tolist(), "sd_rel_error": rel_a.std(axis=0, ddof=1).tolist(),
+        "frac_within_10pct": (np.abs(rel_a) <= 0.1).mean(axis=0).tolist(),
+    }  # fmt: skip
+    print("mean rel error", np.round(out["mean_rel_error"], 3), "sd", np.round(out["sd_rel_error"], 3))
+    print("fraction within 10%", out["frac_within_10pct"])
+    return out
 
 
 def cmd_robot(args) -> dict:
@@ -546,6 +886,100 @@ def cmd_robot(args) -> dict:
 
 
 # ============================================================================================
+# semi-real: sensor-model parameters learned on the first half of a log
+# ============================================================================================
+
+
+def _beam_from_theta(th: np.ndarray, max_range: float, lambda_short: float):
+    """``theta = (log sigma_hit, eta_short, eta_max, eta_rand)``, ``z = softmax(0, eta)``."""
+    from pfslam.models import BeamModel
+
+    e = np.concatenate([[0.0], th[1:4]])
+    z = np.exp(e - e.max())
+    z /= z.sum()
+    return BeamModel(
+        z_hit=z[0], z_short=z[1], z_max=z[2], z_rand=z[3], sigma_hit=math.exp(th[0]),
+        lambda_short=lambda_short, max_range=max_range,
+    )  # fmt: skip
+
+
+def _beam_objective(th, E, Z, max_range, lambda_short):
+    """Sum over scans of the beam log-likelihood and its gradient in ``theta`` (chain rule)."""
+    bm = _beam_from_theta(th, max_range, lambda_short)
+    ll = float(sum(bm.log_likelihood(E[k : k + 1], Z[k])[0] for k in range(E.shape[0])))
+    g = np.zeros(5)
+    for k in range(E.shape[0]):
+        g += bm.grad_log_likelihood(E[k : k + 1], Z[k])[0]
+    zz = np.array([bm.z_hit, bm.z_short, bm.z_max, bm.z_rand])
+    gz = g[:4]
+    return ll, np.concatenate([[g[4] * bm.sigma_hit], zz[1:] * (gz[1:] - gz @ zz)])
+
+
+def cmd_semireal(args) -> dict:
+    """Beam-model parameters fitted on the first half of a semi-real log, scored on the second half.
+
+    Map from the reference poses of the even keyframes (``benchmarks/mcl_experiments.py``); the odd
+    keyframes are scored at their reference poses: per-scan log-likelihood ``log p(z_k | x_k, m)``.
+    Learning: batch maximum likelihood (L-BFGS on the analytic score, ``BeamModel.grad_log_likelihood``)
+    over the odd keyframes of the first half, with the poses known; the hand-set defaults are
+    :class:`pfslam.models.BeamModel`'s (those of the simulated experiment).
+    """
+    import scipy.optimize
+
+    from mcl_experiments import build_map, load_site
+    from pfslam.models import BeamModel
+
+    out: dict = {"sites": {}}
+    for site in args.sites:
+        t0, c0 = time.perf_counter(), time.process_time()
+        scans, _, ref = load_site(site, args.data)
+        grid = build_map(scans, ref)
+        K = len(scans)
+        odd = np.arange(1, K, 2)
+        first, second = odd[odd < K // 2], odd[odd >= K // 2]
+        max_range = float(scans[0].max_range)
+        Z = np.array([np.minimum(scans[k].ranges, max_range) for k in odd])
+        E = np.array([grid.cast(ref[k][None], scans[k].angles, max_range)[0] for k in odd])
+        E1, Z1 = E[odd < K // 2], Z[odd < K // 2]
+        E2, Z2 = E[odd >= K // 2], Z[odd >= K // 2]
+        default = BeamModel(max_range=max_range)
+        lam = default.lambda_short
+        th0 = np.array(
+            [math.log(default.sigma_hit)] + [math.log(v / default.z_hit) for v in (0.05, 0.05, 0.1)]
+        )
+
+        def neg(th, E1=E1, Z1=Z1, max_range=max_range, lam=lam):
+            ll, g = _beam_objective(th, E1, Z1, max_range, lam)
+            return -ll, -g
+
+        res = scipy.optimize.minimize(
+            neg,
+            th0, jac=True, method="L-BFGS-B", bounds=[(-6, 1), (-12, 3), (-12, 3), (-12, 3)],
+        )  # fmt: skip
+        learned = _beam_from_theta(res.x, max_range, lam)
+
+        names = ("sigma_hit", "z_hit", "z_short", "z_max", "z_rand")
+
+        def per_scan(bm, E_, Z_):
+            return float(np.mean([bm.log_likelihood(E_[k : k + 1], Z_[k])[0] for k in range(E_.shape[0])]))
+
+        rec = {
+            "keyframes": K, "beams": int(Z.shape[1]), "train_scans": len(first), "test_scans": len(second),
+            "default": {k: float(getattr(default, k)) for k in names},
+            "learned": {k: float(getattr(learned, k)) for k in names},
+            "train_per_scan_ll_default": per_scan(default, E1, Z1),
+            "train_per_scan_ll_learned": per_scan(learned, E1, Z1),
+            "test_per_scan_ll_default": per_scan(default, E2, Z2),
+            "test_per_scan_ll_learned": per_scan(learned, E2, Z2),
+            "optimizer_iterations": int(res.nit), "wall_s": time.perf_counter() - t0,
+            "cpu_s": time.process_time() - c0,
+        }  # fmt: skip
+        out["sites"][site] = rec
+        print(site, json.dumps(rec), flush=True)
+    return out
+
+
+# ============================================================================================
 
 
 def main(argv=None) -> int:
@@ -558,10 +992,16 @@ def main(argv=None) -> int:
     p.add_argument("--runs", nargs="+", default=["200", "50", "10"], help="runs (one count, or one per N)")
     p.add_argument("--N", nargs="+", default=["100", "1000", "10000"])
     p.add_argument("--models", nargs="*", default=[])
+    p.add_argument("--kinds", nargs="*", default=[], help="subset of bootstrap apf pf-adapted mpf ampf")
+    p.add_argument("--tag", default="", help="write marginal_filters<tag>.json (parallel jobs; see merge)")
+    p = sub.add_parser("merge-filters", help="merge marginal_filters*.json of tagged jobs, print tables")
     p = sub.add_parser("score")
     p.add_argument("--runs", type=int, default=50)
     p.add_argument("--T", type=int, default=5000)
     p.add_argument("--every", type=int, default=250)
+    p.add_argument(
+        "--batched", action="store_true", help="all runs at once (vectorized re-implementation, much faster)"
+    )
     p.add_argument(
         "--configs",
         nargs="+",
@@ -578,6 +1018,15 @@ def main(argv=None) -> int:
         "--gain", type=float, default=20.0, help="step gamma_t = gain / (t0 + t)^kappa * t0^(kappa-1)"
     )
     p.add_argument("--kappa", type=float, default=0.7)
+    p = sub.add_parser("robot-cd", help="complete-data MLE of alpha over seeds (identifiability)")
+    p.add_argument("--T", type=int, default=5000)
+    p.add_argument("--seeds", type=int, default=20)
+    p = sub.add_parser("semireal", help="beam model learned on the first half of a semi-real log")
+    p.add_argument("--sites", nargs="+", default=["intel"])
+    p.add_argument("--data", default=None, help="data root (default: PFSLAM_DATA or ../shared/datasets)")
+    p = sub.add_parser("robot-info", help="observed-data information of the robot parameters")
+    p.add_argument("--T", type=int, default=1000)
+    p.add_argument("--N", type=int, default=200)
     sub.add_parser("plot-score")
     args = ap.parse_args(argv)
     if args.cmd == "plot-score":
@@ -586,13 +1035,24 @@ def main(argv=None) -> int:
             Path(args.docs) / "marginal_score_variance.png",
         )
         return 0
-    fn = {"filters": cmd_filters, "score": cmd_score, "robot": cmd_robot}[args.cmd]
+    if args.cmd == "merge-filters":
+        merge_filters(Path(args.out))
+        return 0
+    fn = {
+        "filters": cmd_filters,
+        "score": cmd_score,
+        "robot": cmd_robot,
+        "robot-cd": cmd_robot_cd,
+        "robot-info": cmd_robot_info,
+        "semireal": cmd_semireal,
+    }[args.cmd]
     t0 = time.perf_counter()
     res = fn(args)
     res["total_wall_s"] = round(time.perf_counter() - t0, 1)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / f"marginal_{args.cmd}.json").write_text(json.dumps(res, indent=1))
+    tag = getattr(args, "tag", "") if args.cmd == "filters" else ""
+    (out / f"marginal_{args.cmd}{tag}.json").write_text(json.dumps(res, indent=1))
     return 0
 
 

@@ -25,6 +25,12 @@ Experiments:
 
 Run ``python benchmarks/mcl_experiments.py --site intel --experiment tracking --out DIR``; results
 go to ``DIR/<site>-<experiment>.json``.  ``--site all`` runs the six sites one after the other.
+Pictures (``docs/localization/``: the tracking estimate over the map, the global-localization error
+over updates)::
+
+    python benchmarks/mcl_experiments.py --site intel --experiment tracking --plot docs/localization
+    python benchmarks/mcl_experiments.py --site intel --experiment global --plot docs/localization
+
 ``--preset textbook`` runs the tracking experiment with plain MCL/KLD and ROS AMCL's default
 parameters instead (a reference point in the same harness, see :data:`TEXTBOOK`).
 
@@ -57,7 +63,12 @@ from pfslam.types import LaserScan
 
 SITES = ["intel", "aces", "fr079", "fr101", "fr-campus", "inf-corridor"]
 
-#: Filter settings used for every site (one setting, not tuned per site).
+#: Filter settings used for every site (one setting, not tuned per site).  Augmented MCL reacts to a
+#: short-term fit below 0.7 of the long-term one (``inject_threshold=0.3``) with a fast average
+#: (``alpha_fast=0.5``): in buildings of repeated corridors (Freiburg 079) a wrong pose after a
+#: kidnapping still explains 55-65 % of what the right one does, which the former 0.5 dead band never
+#: reacted to (64 % recovered); provisional random particles (``inject_confirm``) keep the false
+#: alarms of clutter and passers-by from moving the belief.
 TRACKING = dict(
     n_particles=2000,
     max_beams=90,
@@ -65,8 +76,8 @@ TRACKING = dict(
     update_min_a=0.0,
     extra_noise=[(0.5, 0.05, 0.03), (0.1, 0.3, 0.1)],
     alpha_slow=0.001,
-    alpha_fast=0.2,
-    inject_threshold=0.5,
+    alpha_fast=0.5,
+    inject_threshold=0.3,
     min_ess=0.1,
 )
 ALPHA = (0.05, 0.005, 0.02, 0.005)
@@ -174,13 +185,22 @@ TEXTBOOK_ALPHA = (0.2, 0.2, 0.2, 0.2)
 TEXTBOOK_SIGMA = 0.2
 
 
-def make_filter(grid: OccupancyGrid, max_range: float, *, preset: str = "pfslam", **overrides) -> MCL:
+def make_filter(
+    grid: OccupancyGrid,
+    max_range: float,
+    *,
+    preset: str = "pfslam",
+    laser_offset=(0.0, 0.0, 0.0),
+    **overrides,
+) -> MCL:
+    """The filter of every experiment (``laser_offset=None``: each scan's own offset, as in the
+    simulated logs; the semi-real logs give laser poses, so there the robot frame is the laser frame)."""
     view = MapView.from_grid(grid, occupied_thresh=OCC_THRESH, free_thresh=FREE_THRESH)
     if preset == "textbook":
         kw = dict(TEXTBOOK)
         kw.update(overrides)
         sensor = LikelihoodFieldModel(sigma_hit=TEXTBOOK_SIGMA, z_hit=0.95, z_rand=0.05, max_range=max_range)
-        return MCL(view, OdometryMotionModel(TEXTBOOK_ALPHA), sensor, laser_offset=(0.0, 0.0, 0.0), **kw)
+        return MCL(view, OdometryMotionModel(TEXTBOOK_ALPHA), sensor, laser_offset=laser_offset, **kw)
     kw = dict(TRACKING)
     kw.update(overrides)
     sensor = LikelihoodFieldModel(sigma_hit=SIGMA_HIT, z_hit=0.95, z_rand=0.05, max_range=max_range)
@@ -190,7 +210,7 @@ def make_filter(grid: OccupancyGrid, max_range: float, *, preset: str = "pfslam"
         OdometryMotionModel(ALPHA),
         sensor,
         coarse_sensor_model=coarse,
-        laser_offset=(0.0, 0.0, 0.0),
+        laser_offset=laser_offset,
         **kw,
     )
 
@@ -201,11 +221,23 @@ def errors(est: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.hypot(d[:, 0], d[:, 1]), np.abs(d[:, 2])
 
 
-def rebased(scans: list[LaserScan], start: int, stop: int, anchor_odom: np.ndarray) -> list[np.ndarray]:
+def odom_of(scan: LaserScan, odom: str = "laser") -> np.ndarray:
+    """The odometry pose of a scan: its recorded laser pose (semi-real logs) or its ``odom_pose``."""
+    return scan.laser_pose if odom == "laser" else scan.odom_pose
+
+
+def rebased(
+    scans: list[LaserScan], start: int, stop: int, anchor_odom: np.ndarray, odom: str = "laser"
+) -> list[np.ndarray]:
     """Odometry of keyframes ``start .. stop-1``, re-expressed so that keyframe ``start`` reads
     ``anchor_odom``."""
-    o0 = scans[start].laser_pose
-    return [compose(anchor_odom, between(o0, scans[k].laser_pose)) for k in range(start, stop)]
+    o0 = odom_of(scans[start], odom)
+    return [compose(anchor_odom, between(o0, odom_of(scans[k], odom))) for k in range(start, stop)]
+
+
+def scored_mask(idx: np.ndarray, score_every: int) -> np.ndarray:
+    """Which keyframes ``idx`` are scored: the odd ones (``score_every = 2``) or all (``1``)."""
+    return (idx % score_every) == score_every - 1
 
 
 def converged_at(
@@ -235,18 +267,43 @@ def converged_at(
 # ---------------------------------------------------------------------------------------- experiments
 
 
-def run_tracking(site: str, scans, ref, grid, seed: int, quiet: bool, preset: str = "pfslam") -> dict:
+def run_tracking(
+    site: str, scans, ref, grid, seed: int, quiet: bool, preset: str = "pfslam", keep: dict | None = None
+) -> dict:
+    """Tracking from the first reference pose (``keep``, if given, receives the estimated poses)."""
     mcl = make_filter(grid, scans[0].max_range, preset=preset)
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
     res = mcl.run(scans, rng, initial_pose=ref[0], initial_cov=(0.01, 0.01, 0.003), odom="laser")
     wall = time.perf_counter() - t0
+    if keep is not None:
+        keep["poses"] = res.poses
     pe, he = errors(res.poses, ref)
     odd = np.arange(1, len(ref), 2)
     e, h = pe[odd], np.degrees(he[odd])
     # where the estimate is off by more than 10 cm: does the reference pose explain the scan worse?
     big = odd[e > 0.10]
     ref_worse = [int(k) for k in big if mcl.fit(ref[k], scans[k]) < mcl.fit(res.poses[k], scans[k])]
+    # lost keyframes in detail: fits of the reference and of the estimate, and how far the reference
+    # steps around the frame disagree with the odometry steps (a reference jump the odometry does not
+    # share, e.g. while the robot stands still, is a glitch of the reference solution)
+    odo = np.array([s.laser_pose for s in scans])
+    lost_detail = []
+    for k in odd[e > 0.5]:
+        lo, hi = max(1, k - 2), min(len(ref) - 1, k + 2)
+        steps = np.arange(lo, hi + 1)
+        dd = between(between(odo[steps - 1], odo[steps]), between(ref[steps - 1], ref[steps]))
+        lost_detail.append(
+            {
+                "keyframe": int(k),
+                "error_m": round(float(pe[k]), 3),
+                "fit_reference": round(mcl.fit(ref[k], scans[k]), 3),
+                "fit_estimate": round(mcl.fit(res.poses[k], scans[k]), 3),
+                "ref_vs_odometry_step_m": round(float(np.hypot(dd[:, 0], dd[:, 1]).max()), 3),
+                "ref_vs_odometry_step_deg": round(float(np.degrees(np.abs(dd[:, 2]).max())), 2),
+                "odometry_travel_m": round(float(np.hypot(*(odo[hi, :2] - odo[lo - 1, :2]))), 3),
+            }
+        )
     out = {
         "site": site,
         "experiment": "tracking",
@@ -260,6 +317,7 @@ def run_tracking(site: str, scans, ref, grid, seed: int, quiet: bool, preset: st
         "head_p95_deg": float(np.percentile(h, 95)),
         "lost_count": int((e > 0.5).sum()),
         "lost_keyframes": [int(k) for k in odd[e > 0.5]],
+        "lost_detail": lost_detail,
         "over_10cm": int(len(big)),
         "over_10cm_reference_fits_worse": len(ref_worse),
         "lost_reference_fits_worse": int(sum(1 for k in odd[e > 0.5] if k in set(ref_worse))),
@@ -291,26 +349,52 @@ def run_tracking(site: str, scans, ref, grid, seed: int, quiet: bool, preset: st
 
 
 def run_global(
-    site: str, scans, ref, grid, seed: int, starts: int, hold: int, max_updates: int, n_max: int, quiet: bool
+    site: str,
+    scans,
+    ref,
+    grid,
+    seed: int,
+    starts: int,
+    hold: int,
+    max_updates: int,
+    n_max: int,
+    quiet: bool,
+    *,
+    odom: str = "laser",
+    score_every: int = 2,
+    laser_offset=(0.0, 0.0, 0.0),
+    subset: tuple[int, int] | None = None,
 ) -> dict:
+    """Global localization from ``starts`` seeded starts (``subset = (a, b)``: only starts ``a .. b-1``
+    of them, exactly as in the full run, to split a run over processes)."""
     kld = KLDConfig(n_min=500, n_max=n_max, err=KLD_ERR, z=2.326)
-    mcl = make_filter(grid, scans[0].max_range, kld=kld)
+    mcl = make_filter(grid, scans[0].max_range, kld=kld, laser_offset=laser_offset)
     rng0 = np.random.default_rng(seed)
     K = len(scans)
     starts_k = rng0.integers(0, K - max_updates, size=starts)
+    a, b = subset if subset is not None else (0, starts)
     results = []
     t0 = time.perf_counter()
     for i, s in enumerate(starts_k):
+        if not a <= i < b:
+            continue
         rng = np.random.default_rng([seed, i])
         st = mcl.init_global(rng)
         poses = []
         for k in range(s, s + max_updates):
-            st, est = mcl.step(st, scans[k], scans[k].laser_pose, rng)
+            st, est = mcl.step(st, scans[k], odom_of(scans[k], odom), rng)
             poses.append(est.pose)
         pe, he = errors(np.array(poses), ref[s : s + max_updates])
-        scored = (np.arange(s, s + max_updates) % 2) == 1
+        scored = scored_mask(np.arange(s, s + max_updates), score_every)
         u = converged_at(pe, he, scored, hold=hold)
-        results.append({"start": int(s), "converged_update": u + 1 if u >= 0 else None})
+        results.append(
+            {
+                "start": int(s),
+                "converged_update": u + 1 if u >= 0 else None,
+                "pos_err_m": [round(float(v), 4) for v in pe],
+                "head_err_deg": [round(float(v), 3) for v in np.degrees(he)],
+            }
+        )
         if not quiet:
             print(
                 f"  global {i + 1}/{starts}: start {s}, converged after {u + 1 if u >= 0 else '-'} updates",
@@ -322,11 +406,12 @@ def run_global(
         "site": site,
         "experiment": "global",
         "seed": seed,
-        "starts": starts,
+        "starts": len(results),
+        "subset": [a, b],
         "hold": hold,
         "max_updates": max_updates,
         "n_max": n_max,
-        "converged_fraction": len(conv) / starts,
+        "converged_fraction": len(conv) / max(1, len(results)),
         "median_updates": float(np.median(conv)) if conv else None,
         "p90_updates": float(np.percentile(conv, 90)) if conv else None,
         "wall_s": wall,
@@ -351,12 +436,20 @@ def run_kidnap(
     window: int,
     n_max: int,
     quiet: bool,
+    *,
+    odom: str = "laser",
+    score_every: int = 2,
+    laser_offset=(0.0, 0.0, 0.0),
+    subset: tuple[int, int] | None = None,
 ) -> dict:
+    """Kidnapped robot, ``starts`` seeded jumps (``subset = (a, b)``: only jumps ``a .. b-1``, the
+    seeded draws of the others are still made so that every jump is the one of the full run)."""
     kld = KLDConfig(n_min=500, n_max=n_max, err=KLD_ERR, z=2.326)
-    mcl = make_filter(grid, scans[0].max_range, kld=kld)
+    mcl = make_filter(grid, scans[0].max_range, kld=kld, laser_offset=laser_offset)
     rng0 = np.random.default_rng(seed)
     K = len(scans)
     need = window + hold
+    a, b = subset if subset is not None else (0, starts)
     results = []
     t0 = time.perf_counter()
     for i in range(starts):
@@ -369,17 +462,19 @@ def run_kidnap(
         if far.size == 0:
             continue
         j = int(far[rng0.integers(0, far.size)])
+        if not a <= i < b:
+            continue
         st = mcl.init_pose(ref[s], (0.01, 0.01, 0.003), rng)
         for k in range(s, kid):
-            st, est = mcl.step(st, scans[k], scans[k].laser_pose, rng)
-        odo = rebased(scans, j, j + need, scans[kid - 1].laser_pose)
+            st, est = mcl.step(st, scans[k], odom_of(scans[k], odom), rng)
+        odo = rebased(scans, j, j + need, odom_of(scans[kid - 1], odom), odom)
         poses = []
         inj = st.n_injected
         for m, k in enumerate(range(j, j + need)):
             st, est = mcl.step(st, scans[k], odo[m], rng)
             poses.append(est.pose)
         pe, he = errors(np.array(poses), ref[j : j + need])
-        scored = (np.arange(j, j + need) % 2) == 1
+        scored = scored_mask(np.arange(j, j + need), score_every)
         u = converged_at(pe, he, scored, hold=hold)
         rec = u >= 0 and u < window
         results.append(
@@ -405,6 +500,7 @@ def run_kidnap(
         "experiment": "kidnap",
         "seed": seed,
         "kidnappings": len(results),
+        "subset": [a, b],
         "hold": hold,
         "window": window,
         "recovered_fraction": len(ok) / max(1, len(results)),
@@ -414,6 +510,78 @@ def run_kidnap(
     }
     out["targets"] = {"recovered>=90%": out["recovered_fraction"] >= 0.90}
     return out
+
+
+# ------------------------------------------------------------------------------------------ pictures
+
+
+def _figure(figsize):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def plot_tracking(grid: OccupancyGrid, est: np.ndarray, ref: np.ndarray, path: Path, title: str) -> Path:
+    """The map with the reference trajectory and the tracking estimate; scored-keyframe errors below."""
+    fig = _figure((6.4, 7.6))
+    ax, ax2 = fig.subplots(2, 1, height_ratios=(3.2, 1))
+    lo = ref[:, :2].min(axis=0) - 2.0
+    hi = ref[:, :2].max(axis=0) + 2.0
+    x0, y0 = grid.origin
+    h, w = grid.shape
+    i0 = max(0, int((lo[1] - y0) / grid.resolution))
+    i1 = min(h, int((hi[1] - y0) / grid.resolution) + 1)
+    j0 = max(0, int((lo[0] - x0) / grid.resolution))
+    j1 = min(w, int((hi[0] - x0) / grid.resolution) + 1)
+    prob = grid.probability()[i0:i1, j0:j1]
+    ext = (
+        x0 + j0 * grid.resolution,
+        x0 + j1 * grid.resolution,
+        y0 + i0 * grid.resolution,
+        y0 + i1 * grid.resolution,
+    )
+    ax.imshow(1.0 - prob, cmap="gray", origin="lower", extent=ext, vmin=0, vmax=1, interpolation="nearest")
+    ax.plot(ref[:, 0], ref[:, 1], "-", color="tab:green", lw=1.6, label="reference")
+    ax.plot(est[:, 0], est[:, 1], "-", color="tab:red", lw=0.7, label="MCL estimate")
+    ax.set_aspect("equal")
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title(title, fontsize=10)
+    odd = np.arange(1, len(ref), 2)
+    e, _ = errors(est[odd], ref[odd])
+    ax2.semilogy(odd, np.maximum(100 * e, 1e-2), ".", ms=2, color="tab:red")
+    ax2.axhline(3.0, color="k", lw=0.6, ls="--")
+    ax2.axhline(10.0, color="k", lw=0.6, ls=":")
+    ax2.set_xlabel("keyframe (odd, scored)")
+    ax2.set_ylabel("position error [cm]")
+    fig.savefig(path, dpi=80)
+    return path
+
+
+def plot_global(out: dict, path: Path, title: str) -> Path:
+    """Position error against the number of updates for every global-localization start."""
+    errs = np.array([r["pos_err_m"] for r in out["runs"]])
+    u = np.arange(1, errs.shape[1] + 1)
+    fig = _figure((6.4, 3.6))
+    ax = fig.subplots()
+    for row in errs:
+        ax.semilogy(u, np.maximum(row, 1e-3), "-", color="0.6", lw=0.4, alpha=0.6)
+    ax.semilogy(u, np.median(errs, axis=0), "-", color="tab:red", lw=1.8, label="median")
+    ax.semilogy(u, np.percentile(errs, 90, axis=0), "--", color="tab:blue", lw=1.2, label="90th percentile")
+    ax.axhline(0.3, color="k", lw=0.6, ls=":", label="0.3 m")
+    ax.set_xlabel("filter update")
+    ax.set_ylabel("position error [m]")
+    ax.set_xlim(1, u[-1])
+    ax.legend(fontsize=8)
+    ax.set_title(title, fontsize=10)
+    fig.savefig(path, dpi=80)
+    return path
 
 
 def main(argv=None) -> int:
@@ -439,7 +607,16 @@ def main(argv=None) -> int:
         default="pfslam",
         help="tracking: this library's settings, or textbook MCL with ROS AMCL's defaults",
     )
+    ap.add_argument(
+        "--subset",
+        default=None,
+        help="global/kidnap: run only starts A..B-1 (A:B) of the seeded set, to split a run over processes",
+    )
+    ap.add_argument(
+        "--plot", type=Path, default=None, help="also draw the tracking / global picture into this folder"
+    )
     args = ap.parse_args(argv)
+    subset = None if args.subset is None else tuple(int(v) for v in args.subset.split(":"))
     sites = SITES if args.site == "all" else [args.site]
     args.out.mkdir(parents=True, exist_ok=True)
     for site in sites:
@@ -448,7 +625,15 @@ def main(argv=None) -> int:
         grid = build_map(scans, ref, resolution=args.resolution)
         t_map = time.perf_counter() - t0
         if args.experiment == "tracking":
-            out = run_tracking(site, scans, ref, grid, args.seed, args.quiet, args.preset)
+            keep: dict = {}
+            out = run_tracking(site, scans, ref, grid, args.seed, args.quiet, args.preset, keep)
+            if args.plot is not None:
+                args.plot.mkdir(parents=True, exist_ok=True)
+                title = (
+                    f"{site}: tracking, median {100 * out['pos_median_m']:.2f} cm, "
+                    f"p95 {100 * out['pos_p95_m']:.2f} cm"
+                )
+                plot_tracking(grid, keep["poses"], ref, args.plot / f"{site}-tracking.png", title)
         elif args.experiment == "global":
             out = run_global(
                 site,
@@ -461,7 +646,15 @@ def main(argv=None) -> int:
                 args.max_updates,
                 args.n_max,
                 args.quiet,
+                subset=subset,
             )
+            if args.plot is not None:
+                args.plot.mkdir(parents=True, exist_ok=True)
+                title = (
+                    f"{site}: global localization, {out['starts']} starts, "
+                    f"{100 * out['converged_fraction']:.0f}% converged"
+                )
+                plot_global(out, args.plot / f"{site}-global.png", title)
         else:
             out = run_kidnap(
                 site,
@@ -475,9 +668,12 @@ def main(argv=None) -> int:
                 args.window,
                 args.n_max,
                 args.quiet,
+                subset=subset,
             )
         out["map"] = {"resolution": grid.resolution, "shape": list(grid.shape), "build_s": t_map}
         tag = "" if args.preset == "pfslam" else f"-{args.preset}"
+        if subset is not None and args.experiment != "tracking":
+            tag += f"-{subset[0]}-{subset[1]}"
         path = args.out / f"{site}-{args.experiment}{tag}.json"
         path.write_text(json.dumps(out, indent=2) + "\n")
         brief = {k: v for k, v in out.items() if k not in ("runs", "params", "timings_s")}

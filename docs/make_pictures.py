@@ -1,6 +1,9 @@
 """Make the pictures that docs/ shows (committed on purpose).  Run: ``python docs/make_pictures.py``.
 
-* ``docs/demo_office.png`` — ``pfslam demo`` (seed 0): simulated office, scans, map with known poses.
+* ``docs/demo_office.png`` — ``pfslam demo`` (seed 0, ``python docs/make_pictures.py --demo-only`` for
+  this one alone): the simulated 40 x 30 m office with scans and people, the grid SLAM map (30
+  particles) with its trajectory against the ground truth and the odometry, the position error over
+  time, and the map from the known poses.
 * ``docs/maps/<site>.png`` — ``pfslam map`` of every semi-real site (and Killian's reference-free log
   is left out: it has no reference poses) from its reference poses.
 """

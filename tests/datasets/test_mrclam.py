@@ -200,3 +200,43 @@ def test_synced_clock_restored_from_five_digit_times(tmp_path):
     np.testing.assert_allclose(m.robot(1).odometry_time, ticks, rtol=0, atol=1e-9)
     assert len(np.unique(np.round(ticks, 1))) < 20  # the printed clock did repeat
     np.testing.assert_array_equal(m.robot(2).odometry_time, [0, 0.02, 0.05])
+
+
+def test_repair_wrapped_headings_restores_circular_interpolation():
+    from pfslam.datasets.mrclam import repair_wrapped_headings
+
+    # a robot turning at 0.3 rad/s through +pi, sampled at 50 Hz; a resampler interpolated the
+    # wrapped heading linearly between 10 Hz source samples, so each crossing sweeps through 0
+    t = 0.02 * np.arange(496)  # ends on a source sample
+    true = 2.8 + 0.3 * t  # crosses pi at t = 1.13 s
+    src_t = t[::5]
+    src = (true[::5] + np.pi) % (2 * np.pi) - np.pi
+    bad = np.interp(t, src_t, src)  # the long way round at the crossing
+    wrapped_true = (true + np.pi) % (2 * np.pi) - np.pi
+    n_bad = int(np.sum(np.abs(angle_diff(bad, wrapped_true)) > 0.05))
+    assert n_bad == 4  # the four samples between the source samples either side of pi
+    fixed, n = repair_wrapped_headings(t, bad)
+    assert n == n_bad
+    np.testing.assert_allclose(angle_diff(fixed, wrapped_true), 0.0, atol=1e-9)
+    # a clean signal and a real jump (that never returns) are left alone
+    same, n0 = repair_wrapped_headings(t, wrapped_true)
+    assert n0 == 0 and np.array_equal(same, (wrapped_true + np.pi) % (2 * np.pi) - np.pi)
+    step = np.where(t < 5.0, 3.1, 0.5)
+    kept, n1 = repair_wrapped_headings(t, step)
+    assert n1 == 0 and np.allclose(kept, step)
+    with pytest.raises(ValueError, match="theta"):
+        repair_wrapped_headings(t, bad[:-1])
+
+
+@pytest.mark.dataset
+def test_synced_headings_repaired_and_dataset1_label_swap(dataset_path):
+    from pfslam.datasets.mrclam import label_mismatches
+
+    for rel, swaps in ((SYNC1, {11: 17, 17: 11}), (SYNC2, {}), (RAW6, {})):
+        m = read_mrclam(dataset_path(rel))
+        for r in m.robots:
+            # no robot turns faster than 1.5 rad/s (the commands stay below 0.6 rad/s)
+            rate = angle_diff(r.groundtruth[1:, 2], r.groundtruth[:-1, 2]) / np.diff(r.groundtruth_time)
+            assert np.abs(rate).max() < 1.5
+            assert (r.repaired_headings > 10) == m.synced  # released data: none to repair
+        assert label_mismatches(m) == swaps

@@ -22,6 +22,7 @@ from pfslam.filters.kernels_n2 import (
     gaussian_log_kernel_sum,
     log_kernel_matrix_sum,
     njit_log_kernel_sum,
+    quantize_variances,
     scalar_gaussian_log_kernel_sum,
 )
 
@@ -264,3 +265,36 @@ def test_fast_errors():
         fast_gauss_sum(np.zeros((3, 1)), np.zeros((3, 1)), -np.ones(3))
     with pytest.raises(ValueError, match="too wide"):
         fast_gauss_sum(np.array([[0.0, 0, 0], [1e4, 1e4, 1e4]]), np.zeros((1, 3)), np.ones(1))
+
+
+def test_quantize_variances_grid():
+    v = np.array([0.1, 0.3, 1.0, 2.9, 10.0])
+    q = quantize_variances(v, 1.5)
+    k = np.log(q) / np.log(1.5)
+    np.testing.assert_allclose(k, np.round(k), atol=1e-9)  # on the grid
+    assert (np.abs(np.log(q / v)) <= 0.5 * np.log(1.5) + 1e-12).all()  # nearest in log space
+    with pytest.raises(ValueError, match="ratio"):
+        quantize_variances(v, 1.0)
+
+
+def test_scalar_fast_sum_relative_tolerance():
+    # grouped fast sum (one grid per distinct variance) within rtol of the exact sum on every target,
+    # including a far target (exact fallback); a bimodal cloud like Kitagawa's with 9 variance levels
+    rng = np.random.default_rng(11)
+    m = np.concatenate([rng.normal(-10, 2, 1500), rng.normal(12, 3, 1500)])
+    v = quantize_variances(rng.uniform(0.15, 10.0, 3000), 1.5)
+    lw = rng.normal(size=3000)
+    x = np.concatenate([m[:2000] + rng.normal(size=2000), [60.0, -45.0]])
+    ref = scalar_gaussian_log_kernel_sum(x, m, v, lw)
+    for rtol in (1e-3, 1e-5):
+        got = scalar_gaussian_log_kernel_sum(x, m, v, lw, method="fast", rtol=rtol)
+        err = np.abs(np.expm1(got - ref))
+        assert err.max() <= rtol
+        assert err.max() > rtol * 1e-7  # really approximate (not silently exact)
+    k = ScalarGaussianKernel(m, v)
+    assert k.has_fast_sum
+    np.testing.assert_allclose(k.log_sum(x, lw, method="fast", rtol=1e-6), ref, atol=2e-6)
+    k2 = ScalarGaussianKernel(m, rng.uniform(0.15, 10.0, 3000))  # 3000 distinct variances
+    assert not k2.has_fast_sum
+    with pytest.raises(ValueError, match="distinct variances"):
+        k2.log_sum(x, lw, method="fast")

@@ -7,7 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from pfslam.localization.kernels import beam_loglik_kernel, field_loglik_kernel, normalize_kernel
+from pfslam.localization.kernels import (
+    beam_loglik_kernel,
+    field_loglik_kernel,
+    normalize_kernel,
+    temper_kernel,
+)
 from pfslam.maps import OccupancyGrid, cast_rays
 from pfslam.models import BeamModel, LikelihoodFieldModel
 
@@ -128,3 +133,24 @@ def test_normalize_kernel():
     np.testing.assert_allclose(w, np.exp(lw - ref))
     assert normalize_kernel(np.full(3, -np.inf), w[:3]) == -np.inf
     np.testing.assert_allclose(w[:3], 1 / 3)
+
+
+def test_temper_kernel_known_answer():
+    """Two groups of N/2 particles whose log-likelihoods differ by L: with r = exp(-beta L) the ESS is
+    N (1 + r)^2 / (2 (1 + r^2)); the kernel's beta must give the target ESS (bisection tolerance)."""
+    n, big = 1000, 40.0
+    logw = np.full(n, -math.log(n))
+    ll = np.where(np.arange(n) < n // 2, 0.0, -big)
+    for target in (520.0, 600.0, 900.0):
+        # solve N (1 + r)^2 = 2 T (1 + r^2) for r in (0, 1): (N - 2T) r^2 + 2N r + (N - 2T) = 0
+        a = n - 2 * target
+        r = (-2 * n + math.sqrt(4 * n * n - 4 * a * a)) / (2 * a)
+        beta_true = -math.log(r) / big
+        beta = temper_kernel(logw, ll, target, 40)
+        assert beta == pytest.approx(beta_true, rel=1e-9)
+        assert beta < 1.0
+    # already above the target: no tempering; fewer than 2 particles: 1
+    assert temper_kernel(logw, 0.0 * ll, 900.0, 40) == 1.0
+    assert temper_kernel(logw[:1], ll[:1], 0.5, 40) == 1.0
+    # a target that cannot be met (ESS <= N): the smallest beta the bisection reaches, floored at 1e-6
+    assert temper_kernel(logw, ll, 2.0 * n, 10) == pytest.approx(1e-6)

@@ -234,3 +234,23 @@ def test_input_validation():
         slam.update(st, np.zeros((2, 2)), np.zeros((1, 2, 2)), [0, 1])
     with pytest.raises(ValueError):
         EKFSLAMState(np.zeros(2))
+
+
+def test_landmark_started_from_a_bad_sighting_is_started_again():
+    from pfslam.slam.frontends.base import log_from_increments
+
+    # standing at the origin: a landmark at (2, 0) first seen 0.4 rad off, then 20 times correctly
+    P = 22
+    inc = np.zeros((P - 1, 3))
+    cov = np.broadcast_to(1e-10 * np.eye(3), (P - 1, 3, 3)).copy()
+    z = np.array([[2.0, 0.4]] + [[2.0, 0.0]] * 20)
+    R = np.diag([0.02**2, 0.005**2])
+    log = log_from_increments(np.arange(P, dtype=float), inc, cov, np.arange(1, P), z, R, np.full(21, 7))
+    good = EKFSLAM().run(log)
+    np.testing.assert_allclose(good.landmarks[0], [2.0, 0.0], atol=1e-3)
+    assert good.landmark_seen[0] == 20 and good.landmark_ids.tolist() == [7]
+    stuck = EKFSLAM(reinitialize_seen=0).run(log)
+    np.testing.assert_allclose(stuck.landmarks[0], [2 * np.cos(0.4), 2 * np.sin(0.4)], atol=1e-3)
+    assert stuck.landmark_seen[0] == 1
+    with pytest.raises(ValueError, match="reinitialize_seen"):
+        EKFSLAMConfig(reinitialize_seen=-1)

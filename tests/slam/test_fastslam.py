@@ -217,3 +217,30 @@ def test_config_validation():
         slam.step(st, np.zeros(2), np.eye(3), no_z, no_r, [], np.random.default_rng(0))
     with pytest.raises(ValueError):
         resample_state(st, [0, 5])
+
+
+def _bad_first_sighting_log():
+    from pfslam.slam.frontends.base import log_from_increments
+
+    # a robot standing at the origin sees a landmark at (2, 0): first with a bearing 0.4 rad off
+    # (a misread), then 20 times correctly (noise 0.02 m / 0.005 rad, exact values here)
+    P = 22
+    inc = np.zeros((P - 1, 3))
+    cov = np.broadcast_to(1e-10 * np.eye(3), (P - 1, 3, 3)).copy()
+    z = np.array([[2.0, 0.4]] + [[2.0, 0.0]] * 20)
+    R = np.diag([0.02**2, 0.005**2])
+    return log_from_increments(np.arange(P, dtype=float), inc, cov, np.arange(1, P), z, R, np.full(21, 7))
+
+
+@pytest.mark.parametrize("version", [1, 2])
+def test_landmark_started_from_a_bad_sighting_is_started_again(version):
+    log = _bad_first_sighting_log()
+    good = FastSLAM(version=version, n_particles=10).run(log, 0)
+    np.testing.assert_allclose(good.landmarks[0], [2.0, 0.0], atol=0.01)
+    assert good.landmark_seen[0] == 20  # the 20 good sightings (the restart counts as the first)
+    # without it every later sighting fails the outlier gate and the bad estimate stays
+    stuck = FastSLAM(version=version, n_particles=10, reinitialize_seen=0).run(log, 0)
+    np.testing.assert_allclose(stuck.landmarks[0], [2 * np.cos(0.4), 2 * np.sin(0.4)], atol=0.01)
+    assert stuck.landmark_seen[0] == 1
+    with pytest.raises(ValueError, match="reinitialize_seen"):
+        FastSLAMConfig(reinitialize_seen=-1)

@@ -220,24 +220,63 @@ def test_gps_error_alignment_and_dropouts(rng):
 
 def test_mrclam_front_end(dataset_path):
     from pfslam.datasets.mrclam import read_mrclam
-    from pfslam.slam.frontends.mrclam import mrclam_log
+    from pfslam.slam.frontends.mrclam import mrclam_log, repeated_measurements
 
     folder = dataset_path("landmarks/mrclam/raw/MRCLAM_Dataset6")
     data = read_mrclam(folder)
     log = mrclam_log(data, 2)
     lm, robots = data.robot(2).split_measurements()
     assert log.meta["other_robot_measurements_dropped"] == len(robots) > 0
-    assert log.n_observations == len(lm) and set(log.ids.tolist()) <= set(range(6, 21))
+    rep = repeated_measurements(lm.subject, lm.time, lm.z)
+    assert log.meta["repeated_measurements"] == int(rep.sum()) > 0
+    assert log.n_observations == len(lm) - int(rep.sum()) and set(log.ids.tolist()) <= set(range(6, 21))
     # one step per distinct measurement time, plus the start
-    assert log.n_steps == np.unique(lm.time).size + 1
+    assert log.n_steps == np.unique(lm.time[~rep]).size + 1
+    assert mrclam_log(data, 2, drop_repeats=False).n_observations == len(lm)
     assert log.odom_times.size == data.robot(2).odometry_time.size
     # started at Vicon: aligning the first pose is (nearly) the identity
     dr = trajectory_at_odometry(log, log.dead_reckoning())
     A = first_pose_alignment(log.odom_times, dr, log.gt_times, log.gt_poses)
     np.testing.assert_allclose(A, 0.0, atol=1e-9)
-    # measurement covariance grows with range
-    assert np.all(np.diff(log.R[np.argsort(log.z[:, 0]), 0, 0]) >= -1e-15)
+    # measurement covariance grows with range (the 1 ms clock adds < 1e-9 m^2)
+    assert np.all(np.diff(log.R[np.argsort(log.z[:, 0]), 0, 0]) >= -1e-9)
     assert dataset_kind(folder) == "mrclam"
+
+
+def test_repeated_measurements():
+    from pfslam.slam.frontends.mrclam import repeated_measurements
+
+    subj = np.array([6, 7, 6, 6, 7, 6])
+    t = np.array([0.0, 0.0, 0.2, 0.4, 0.4, 0.6])
+    z = np.array([[1.0, 0.1], [2.0, 0.2], [1.0, 0.1], [1.0, 0.11], [2.0, 0.2], [1.0, 0.11]])
+    np.testing.assert_array_equal(repeated_measurements(subj, t, z), [0, 0, 1, 0, 1, 1])
+    with pytest.raises(ValueError, match="expected"):
+        repeated_measurements(subj, t[:-1], z)
+
+
+def test_timing_covariance_matches_finite_differences():
+    from pfslam.slam.frontends.mrclam import timing_covariance
+
+    # a robot at constant (v, w) sees a fixed landmark; shifting the measurement time by e changes
+    # z by J e to first order, and the covariance is J J^T res^2 / 12
+    v, w = 0.08, -0.4
+    pose = np.array([0.3, -0.2, 0.7])
+    m = np.array([2.0, 1.5])
+
+    def z_at(e):
+        p = compose(pose, np.array([v * e, 0.0, w * e]))  # exact to first order in e
+        d = transform_points(inverse(p), m[None])[0]
+        return np.array([np.hypot(d[0], d[1]), np.arctan2(d[1], d[0])])
+
+    h = 1e-6
+    J = (z_at(h) - z_at(-h)) / (2 * h)
+    z0 = z_at(0.0)[None]
+    t_o = np.array([0.0, 10.0])
+    C = timing_covariance(z0, np.array([5.0]), np.array([0.1]), t_o, np.full(2, v), np.full(2, w))
+    np.testing.assert_allclose(C[0], np.outer(J, J) * 0.1**2 / 12, rtol=1e-6, atol=1e-12)
+    # standing still: no timing error
+    C0 = timing_covariance(z0, np.array([5.0]), np.array([0.1]), np.array([0.0]), np.zeros(1), np.zeros(1))
+    assert np.all(C0 == 0)
 
 
 def test_victoria_front_end(dataset_path):

@@ -11,6 +11,7 @@ from pfslam.eval import ate
 from pfslam.geometry import between, compose
 from pfslam.sim import make_office, simulate
 from pfslam.slam.gridslam import GridSLAM, GridSLAMParams
+from pfslam.types import LaserScan
 
 
 @pytest.fixture(scope="module")
@@ -42,10 +43,17 @@ def test_ate_on_simulated_loop(office_run, office_slam):
     assert res.failed_matches == 0
 
 
-def test_poses_between_updates_are_chained_by_odometry(office_run, office_slam):
-    """Every scan has a pose; between updates it is the last corrected pose (+) the odometry increment."""
-    _, res = office_slam
-    odom = np.array([s.odom_pose for s in office_run.scans])
+@pytest.fixture(scope="module")
+def office_slam_chained(office_run):
+    scans = office_run.scans[:150]
+    return GridSLAM(GridSLAMParams(particles=4, refine_between=False)).run(scans, np.random.default_rng(0))
+
+
+def test_poses_between_updates_are_chained_by_odometry(office_run, office_slam_chained):
+    """With ``refine_between=False`` every scan between updates gets the last corrected pose (+) the
+    odometry increment."""
+    res = office_slam_chained
+    odom = np.array([s.odom_pose for s in office_run.scans[:150]])
     upd = np.flatnonzero(res.updates)
     assert upd[0] == 0
     last = upd[np.searchsorted(upd, np.arange(res.n_scans), side="right") - 1]
@@ -127,7 +135,8 @@ def test_refine_between_keeps_update_poses(office_run):
     """``refine_between`` changes only the poses of scans between updates, and keeps them close to the
     truth (the simulated odometry between updates is good to a few cm)."""
     scans = office_run.scans[:100]
-    p = GridSLAMParams(particles=4)
+    p = GridSLAMParams(particles=4, refine_between=False)
+    assert GridSLAMParams().refine_between  # the default
     a = GridSLAM(p).run(scans, np.random.default_rng(2))
     b = GridSLAM(p.replace(refine_between=True)).run(scans, np.random.default_rng(2))
     np.testing.assert_array_equal(a.poses[a.updates], b.poses[b.updates])
@@ -142,7 +151,8 @@ def test_params_validation_and_replace():
     assert (p.linearUpdate, p.angularUpdate, p.resampleThreshold, p.delta) == (1.0, 0.5, 0.5, 0.05)
     assert p.replace(particles=7).particles == 7
     for bad in (dict(particles=0), dict(delta=-1.0), dict(proposal="magic"), dict(resampleThreshold=1.5),
-                dict(kernelSize=0), dict(outlier=1.0), dict(resampler="nope")):  # fmt: skip
+                dict(kernelSize=0), dict(outlier=1.0), dict(resampler="nope"),
+                dict(proposal_cov="plane")):  # fmt: skip
         with pytest.raises((ValueError, KeyError)):
             GridSLAMParams(**bad)
     with pytest.raises(ValueError, match="unknown"):
@@ -160,3 +170,38 @@ def test_first_scan_is_shared_by_all_particles(office_run):
     assert st.shared_tiles == st.live_tiles and st.table_refs == 5 * st.live_tiles
     np.testing.assert_allclose(slam.poses, np.repeat(office_run.scans[0].odom_pose[None], 5, axis=0))
     assert math.isclose(np.exp(slam.log_weights).sum(), 1.0)
+
+
+def _corridor_scan(x: float, t: float) -> LaserScan:
+    """A scan at ``(x, 0, 0)`` in an endless corridor with walls at ``y = +-1`` (max range 20 m: its
+    ends are never seen, so nothing fixes the pose along it)."""
+    angles = np.linspace(-math.pi / 2, math.pi / 2, 181)
+    s = np.sin(angles)
+    with np.errstate(divide="ignore"):
+        r = np.where(np.abs(s) > 1e-9, 1.0 / np.abs(s), np.inf)
+    r = np.minimum(r, 20.0)
+    pose = np.array([x, 0.0, 0.0])
+    return LaserScan(t, r, angles, 20.0, pose.copy(), pose.copy())
+
+
+@pytest.mark.parametrize("cov", ["point", "line"])
+def test_proposal_spread_along_a_featureless_corridor(cov):
+    """Along an endless corridor the scan says nothing about x: the target is the motion prior there,
+    ``N(1 m, (srr * 1 m)^2)``, 0.1 m standard deviation.  ``proposal_cov="line"`` samples most of that
+    spread (400 particles: the sampling error of a standard deviation is 3.5 %); the point-to-point
+    Laplace approximation pins the pose within a centimetre (measured 2.4 mm).  Across the corridor
+    (y) and in heading the scan constrains the pose tightly either way."""
+    n = 400
+    p = GridSLAMParams(particles=n, resampleThreshold=0.0, proposal_cov=cov, searchAngle=0.0)
+    slam = GridSLAM(p)
+    rng = np.random.default_rng(11)
+    assert slam.step(_corridor_scan(0.0, 0.0), rng)
+    assert slam.step(_corridor_scan(1.0, 1.0), rng)
+    x = slam.poses
+    sx, sy, sth = x.std(axis=0)
+    assert sy < 0.01 and sth < 0.005
+    if cov == "line":
+        # the point-to-point target is not quite flat: hits far along the walls are sparse in the map
+        assert 0.05 < sx < 0.13 and abs(x[:, 0].mean() - 1.0) < 0.08
+    else:
+        assert sx < 0.01 and abs(x[:, 0].mean() - 1.0) < 0.03

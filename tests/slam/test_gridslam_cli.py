@@ -67,3 +67,25 @@ def test_slam_grid_bad_input(tmp_path, capsys):
     assert rc == 2
     rc = main(["slam", "grid", str(bad), "--out", str(tmp_path / "z"), "--set", "ogain", "--quiet"])
     assert rc == 2
+
+
+def test_slam_grid_graph_backend(sim_log, tmp_path):
+    """``--backend graph`` writes the back end's trajectory beside the filter's, a pose for every scan at
+    the same timestamps, and it stays on the simulated truth (ATE below 10 cm; the filter's is ~2 cm)."""
+    from pfslam.eval import ate
+
+    log, run = sim_log
+    out = tmp_path / "g"
+    rc = main(["slam", "grid", str(log), "--out", str(out), "--particles", "4", "--max-scans", "120",
+               "--backend", "graph", "--no-refine-between", "--quiet"])  # fmt: skip
+    assert rc == 0
+    t0, p0 = read_tum(out / "trajectory.tum")
+    t1, p1 = read_tum(out / "trajectory_graph.tum")
+    np.testing.assert_array_equal(t0, t1)
+    assert p1.shape == (120, 3)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["backend"]["name"] == "graph" and s["backend"]["loops"] >= 0
+    assert s["parameters"]["refine_between"] is False
+    assert "trajectory_graph.tum" in s["outputs"]
+    err = ate(t1, p1, run.timestamps[:120], run.true_poses[:120]).summary()
+    assert err["ate_rmse"] < 0.1

@@ -4,6 +4,11 @@ Writes to ``--out``: ``trajectory.tum`` (one pose for every scan; between filter
 estimate chained by odometry), ``summary.json`` (parameters, particle counts, convergence, timings,
 and errors against ``--reference`` if given), ``localization.png`` (the estimate over the map) and,
 with ``--animate FILE.gif``, an animation of the particle cloud.
+
+``--filter standard`` (default) is :class:`pfslam.localization.MCL`; ``--filter marginal`` is
+:class:`pfslam.localization.marginal_mcl.MarginalMCL`, the marginal particle filter with a
+scan-matching mixture proposal (``--proposal-fraction`` of the particles drawn near the scan-matched
+pose) and the same odometry alphas and extra noise in its Gaussian motion model.
 """
 
 from __future__ import annotations
@@ -53,6 +58,18 @@ def register(sub) -> None:
         help="standard deviations of the initial belief around the initial pose",
     )
     p.add_argument("--model", choices=["likelihood", "beam"], default="likelihood", help="sensor model")
+    p.add_argument(
+        "--filter",
+        choices=["standard", "marginal"],
+        default="standard",
+        help="standard MCL or the marginal particle filter with a scan-matching proposal (MPF-MCL)",
+    )
+    p.add_argument(
+        "--proposal-fraction",
+        type=float,
+        default=0.5,
+        help="--filter marginal: share of the particles drawn near the scan-matched pose (default 0.5)",
+    )
     p.add_argument(
         "--sigma",
         type=float,
@@ -206,11 +223,19 @@ def _animate(grid, frames, path: Path) -> int:
 
 
 def run(args) -> int:
+    import os
+
+    # one core (docs/design.md): the tiny triangular solves of the kernel sums must not wake BLAS
+    # threads, which costs tens of milliseconds per call on a loaded machine.  Effective only before
+    # the BLAS libraries are loaded (the CLI imports the library lazily); a user's setting wins.
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
     import numpy as np
 
     from pfslam.datasets.errors import DataFormatError
     from pfslam.geometry import between
     from pfslam.localization import MCL, KLDConfig
+    from pfslam.localization.marginal_mcl import GaussianOdometryModel, MarginalMCL
     from pfslam.models import OdometryMotionModel
     from pfslam.types import LaserScan
 
@@ -223,6 +248,8 @@ def run(args) -> int:
         raise InputError(f"--particles: expected a positive integer, found {args.particles}")
     if args.beams < 1:
         raise InputError(f"--beams: expected a positive integer, found {args.beams}")
+    if not 0 <= args.proposal_fraction < 1:
+        raise InputError(f"--proposal-fraction: expected a number in [0, 1), found {args.proposal_fraction}")
     kld = None
     if args.particles is None:
         text = args.kld or ("1000:50000" if args.global_ else "500:5000")
@@ -252,25 +279,33 @@ def run(args) -> int:
 
     fine, coarse = _models(args, float(scans[0].max_range))
     out = prepare_out(args.out)
+    alpha = (0.05, 0.005, 0.02, 0.005)
+    extra = ((0.5, 0.05, 0.03), (0.1, 0.3, 0.1))
+    common = dict(
+        coarse_sensor_model=coarse,
+        n_particles=args.particles or 2000,
+        kld=kld,
+        laser_offset=offset,
+        update_min_d=args.update_min_d,
+        update_min_a=args.update_min_a,
+        max_beams=args.beams,
+        resampler=args.resampler,
+        min_ess=0.1,
+        alpha_slow=0.001,
+        alpha_fast=0.0 if args.no_recovery else 0.2,
+        inject_threshold=0.5,
+    )
     try:
-        mcl = MCL(
-            grid,
-            OdometryMotionModel((0.05, 0.005, 0.02, 0.005)),
-            fine,
-            coarse_sensor_model=coarse,
-            n_particles=args.particles or 2000,
-            kld=kld,
-            laser_offset=offset,
-            update_min_d=args.update_min_d,
-            update_min_a=args.update_min_a,
-            max_beams=args.beams,
-            resampler=args.resampler,
-            extra_noise=[(0.5, 0.05, 0.03), (0.1, 0.3, 0.1)],
-            min_ess=0.1,
-            alpha_slow=0.001,
-            alpha_fast=0.0 if args.no_recovery else 0.2,
-            inject_threshold=0.5,
-        )
+        if args.filter == "marginal":
+            mcl = MarginalMCL(
+                grid,
+                GaussianOdometryModel(alpha, extra_noise=extra),
+                fine,
+                proposal_fraction=args.proposal_fraction,
+                **common,
+            )
+        else:
+            mcl = MCL(grid, OdometryMotionModel(alpha), fine, extra_noise=[list(c) for c in extra], **common)
     except ValueError as exc:
         raise InputError(str(exc)) from exc
     rng = np.random.default_rng(args.seed)
@@ -287,7 +322,10 @@ def run(args) -> int:
         raise InputError(f"--frames: expected a positive integer, found {args.frames}")
     stride = max(1, int(math.ceil(len(scans) / args.frames)))
 
+    n_marginal = [0]
+
     def keep_frames(i, scan, st, est):
+        n_marginal[0] += bool(est.extra.get("marginal", False))
         if args.animate is not None and (i % stride == 0 or i == len(scans) - 1):
             p = st.particles
             if len(p) > MAX_DRAWN:
@@ -333,6 +371,8 @@ def run(args) -> int:
     summary = {
         "inputs": {"log": str(args.log), "map": str(args.map), "reference": args.reference},
         "parameters": {
+            "filter": args.filter,
+            "proposal_fraction": args.proposal_fraction if args.filter == "marginal" else None,
             "mode": "global" if args.global_ else "tracking",
             "initial_pose": None if args.global_ else list(initial),
             "initial_std": list(std),
@@ -371,6 +411,7 @@ def run(args) -> int:
             "injected": res.state.n_injected,
             "odometry_jumps": res.state.n_odom_jumps,
             "scans_without_beams": res.state.n_empty_scans,
+            "marginal_updates": n_marginal[0],
         },
         "errors": errors,
         "outputs": {
@@ -386,7 +427,7 @@ def run(args) -> int:
             **{
                 f"{k}_s": v
                 for k, v in res.timings.items()
-                if k in ("motion", "weighting", "estimate", "resampling")
+                if k in ("motion", "weighting", "estimate", "resampling", "proposal", "sums")
             },
             "total_s": time.perf_counter() - t_start,
         },

@@ -2,13 +2,14 @@
 
 * ``pfslam.cli.slam_grid``      — ``grid`` (Rao-Blackwellized grid SLAM)
 * ``pfslam.cli.slam_landmarks`` — ``ekf``, ``fastslam1``, ``fastslam2``
+* ``pfslam.cli.slam_graph``     — ``graph-opt`` (pose-graph optimization), ``graph-refine``
 """
 
 from __future__ import annotations
 
 import importlib
 
-FAMILIES = ["slam_grid", "slam_landmarks"]
+FAMILIES = ["slam_grid", "slam_landmarks", "slam_graph"]
 
 
 def register(sub) -> None:

@@ -4,8 +4,11 @@
 ...).  Writes to ``--out``:
 
 * ``trajectory.tum`` -- the chosen particle's robot pose at **every** scan of the log (corrected at
-  the filter updates, chained by odometry from the last corrected pose in between, or matched against
-  its map with ``--refine-between``);
+  the filter updates, matched against its final map in between (``--no-refine-between``: chained by
+  odometry from the last corrected pose);
+* with ``--backend graph``: ``trajectory_graph.tum``, that trajectory after the laser loop-closure and
+  pose-graph back end of :func:`pfslam.slam.graph.refine_trajectory` (an option; the filter's own
+  trajectory stays in ``trajectory.tum``);
 * ``map.pgm`` / ``map.yaml`` (ROS map_server, trinary) and ``map.png`` -- its map;
 * ``summary.json`` -- inputs, parameters, seed, scans, updates, wall seconds, data duration, peak
   memory, ESS after every update, resampling count, the time split (scan matching / map update /
@@ -22,6 +25,7 @@ unvisited cells are unknown.
 
 from __future__ import annotations
 
+import argparse
 import math
 import resource
 import sys
@@ -32,6 +36,21 @@ from typing import Any
 
 from .common import add_common, prepare_out, progress, write_summary
 from .main import InputError
+
+
+def _jsonable(d: dict[str, Any]) -> dict[str, Any]:
+    """Numbers and short lists of a back end's info record, for the summary."""
+    import numpy as np
+
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, bool | int | float | str) or v is None:
+            out[k] = v
+        elif isinstance(v, np.generic):
+            out[k] = v.item()
+        elif isinstance(v, np.ndarray) and v.size <= 16:
+            out[k] = v.tolist()
+    return out
 
 
 def register(algos) -> None:
@@ -47,8 +66,18 @@ def register(algos) -> None:
     p.add_argument("--max-scans", type=int, default=None, help="stop after this many scans")
     p.add_argument(
         "--refine-between",
-        action="store_true",
-        help="match the scans between updates against the final map (default: odometry-chained)",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="match the scans between updates against the final map (default: on; --no-refine-between: "
+        "odometry-chained)",
+    )
+    p.add_argument(
+        "--backend",
+        choices=["none", "graph"],
+        default="none",
+        help="optional back end after the filter: 'graph' closes loops on the filter's trajectory by laser "
+        "matching and pose-graph optimization (pfslam.slam.graph.refine_trajectory) and writes "
+        "trajectory_graph.tum beside the filter's own trajectory.tum (default none)",
     )
     p.add_argument(
         "--set",
@@ -200,8 +229,8 @@ def run(args) -> int:
         raise InputError(f"--max-scans: expected a number >= 1, found {args.max_scans}")
     overrides = _parse_set(args.set)
     overrides.update(particles=args.particles, proposal=args.proposal)
-    if args.refine_between:
-        overrides["refine_between"] = True
+    if args.refine_between is not None:
+        overrides["refine_between"] = bool(args.refine_between)
     try:
         params = GridSLAMParams().replace(**overrides)
     except (ValueError, TypeError) as exc:
@@ -227,10 +256,18 @@ def run(args) -> int:
         if anim is not None:
             anim(s, updated)
 
-    scans_only = (r for r in records if isinstance(r, LaserScan))
+    kept: list[LaserScan] = []
+
+    def scans_only():
+        for r in records:
+            if isinstance(r, LaserScan):
+                if args.backend == "graph":
+                    kept.append(r)
+                yield r
+
     t0 = time.perf_counter()
     try:
-        result = slam.run(scans_only, rng, max_scans=args.max_scans, callback=callback)
+        result = slam.run(scans_only(), rng, max_scans=args.max_scans, callback=callback)
     except DataFormatError as exc:
         raise InputError(str(exc)) from exc
     finally:
@@ -241,6 +278,19 @@ def run(args) -> int:
         raise InputError(f"{args.log}: no laser scans found")
 
     write_tum(out / "trajectory.tum", result.timestamps, result.poses)
+    backend: dict[str, Any] | None = None
+    if args.backend == "graph" and not interrupted:
+        from pfslam.slam.graph import refine_trajectory
+
+        tb = time.perf_counter()
+        refined, info = refine_trajectory(kept[: result.n_scans], result.poses)
+        write_tum(out / "trajectory_graph.tum", result.timestamps, refined)
+        backend = {
+            "name": "graph",
+            "wall_s": time.perf_counter() - tb,
+            "loops": int(len(info.loops)),
+            "info": _jsonable(vars(info)),
+        }
     prob, origin, res = slam.map_probability(result.best)
     grid = map_grid(prob, origin, res, params.occ_thresh)
     save_map(grid, out / "map")
@@ -282,7 +332,9 @@ def run(args) -> int:
             "copies": st.copies,
         },
         "outputs": ["trajectory.tum", "map.pgm", "map.yaml", "map.png", "summary.json"]
+        + (["trajectory_graph.tum"] if backend else [])
         + ([str(anim_path)] if anim_path else []),
+        "backend": backend,
     }
     write_summary(out, summary)
     if not args.quiet:

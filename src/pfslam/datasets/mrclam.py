@@ -19,6 +19,21 @@ header and a clock starting at 0 s; they print times with 5 significant digits, 
 the printed clock steps by 0.1 s.  For odometry and ground truth (one row per 50 Hz tick) the reader
 restores the exact clock ``0.02 k`` (see ``_restore_clock``); measurement times after 1000 s keep the
 printed ±0.05 s.  Files may be plain or gzip-compressed (``.dat`` or ``.dat.gz``).
+
+Two flaws of the data that the reader reports (and, for the first, repairs):
+
+* **Headings resampled across ±π.**  The 50 Hz copies interpolated the Vicon heading linearly,
+  also between a sample just below +π and the next just above -π, so at every wrap crossing one to
+  a few samples sweep through 0 (``3.139, -0.755, -3.127``; 26-48 times per robot in datasets 1
+  and 2).  :func:`repair_wrapped_headings` finds these runs (jumps faster than any robot turns
+  that start at ±π and return to it) and replaces them by the circular interpolation of the
+  samples on either side; the count is :attr:`MRCLAMRobot.repaired_headings`.
+* **Labels of two landmarks swapped in dataset 1.**  There the measurements of barcode 18
+  (subject 11 in ``Barcodes.dat``) fit the surveyed position of subject 17 to 0.02 m and those of
+  barcode 61 (subject 17) that of subject 11 (every other landmark fits its own position to
+  <= 0.07 m).  The reader keeps the files' labels; the error is harmless for SLAM (it needs only
+  consistent labels, and the evaluation pairs estimates with the nearest surveyed landmark) and is
+  detected by :func:`label_mismatches`.
 """
 
 from __future__ import annotations
@@ -41,7 +56,15 @@ from pfslam.datasets.g2o import _open_text, _short, _wrap
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-__all__ = ["MRCLAM", "MRCLAMMeasurements", "MRCLAMRobot", "read_mrclam", "split_measurements"]
+__all__ = [
+    "MRCLAM",
+    "MRCLAMMeasurements",
+    "MRCLAMRobot",
+    "label_mismatches",
+    "read_mrclam",
+    "repair_wrapped_headings",
+    "split_measurements",
+]
 
 ROBOT_SUBJECTS = (1, 2, 3, 4, 5)
 
@@ -120,6 +143,8 @@ class MRCLAMRobot:
         Vicon poses ``(x, y, θ)``, θ wrapped to ``[-pi, pi)``.
     skipped_barcodes : dict[int, int]
         Barcodes not in ``Barcodes.dat`` and how often each was dropped.
+    repaired_headings : int
+        Ground-truth samples whose heading :func:`repair_wrapped_headings` replaced.
     """
 
     number: int
@@ -129,6 +154,7 @@ class MRCLAMRobot:
     groundtruth_time: Array
     groundtruth: Array
     skipped_barcodes: dict[int, int] = field(default_factory=dict)
+    repaired_headings: int = 0
 
     def __post_init__(self) -> None:
         T = self.odometry_time.shape[0]
@@ -280,6 +306,130 @@ def _restore_clock(t: Array) -> Array:
     return grid if bool(np.all(np.abs(t - grid) <= tol)) else t.copy()
 
 
+def repair_wrapped_headings(
+    t: Array, theta: Array, *, max_rate: float = 2.0, tol: float = 0.05, max_run: float = 5.0
+) -> tuple[Array, int]:
+    """Undo headings that a resampler interpolated the long way round across ±π.
+
+    A run starts at a sample ``a`` within ``0.2`` rad of ±π followed by a jump faster than
+    ``max_rate`` [rad/s] (plus ``tol``), and ends at the first later sample ``b`` (within
+    ``max_run`` seconds) that is again near ±π and only a physically possible turn away from ``a``.
+    Samples between them that stray from the circular interpolation of ``a`` and ``b`` by more
+    than ``tol + max_rate * (time to the nearer end)`` are replaced by the circular interpolation
+    of the samples kept.  A jump that no such ``b`` closes is left alone.
+
+    Parameters
+    ----------
+    t : ndarray, shape (G,)
+        Increasing times [s].
+    theta : ndarray, shape (G,)
+        Headings [rad], wrapped.
+    max_rate, tol, max_run : float
+
+    Returns
+    -------
+    theta : ndarray, shape (G,)
+        Repaired headings, wrapped to ``[-pi, pi)``.
+    n_repaired : int
+        Samples replaced.
+    """
+    t = np.asarray(t, dtype=np.float64)
+    th = np.asarray(theta, dtype=np.float64)
+    if t.ndim != 1 or th.shape != t.shape:
+        raise ValueError(
+            f"repair_wrapped_headings: expected t (G,) and theta (G,), got {t.shape}, {th.shape}"
+        )
+    out = _wrap(th)
+    if t.size < 3:
+        return out, 0
+    d = _wrap(np.diff(out))
+    jump = np.abs(d) > max_rate * np.diff(t) + tol
+    near = np.abs(np.abs(out) - np.pi) < 0.2
+    bad = np.zeros(t.size, dtype=bool)
+    k = 0
+    J = np.flatnonzero(jump)
+    ji = 0
+    while ji < J.size:
+        a = int(J[ji])
+        ji += 1
+        if a < k or not near[a]:
+            continue
+        end = -1
+        for b in range(a + 2, t.size):
+            if t[b] - t[a] > max_run:
+                break
+            if near[b] and abs(_wrap(out[b] - out[a])) <= max_rate * (t[b] - t[a]) + tol and not jump[b - 1]:
+                end = b
+                break
+        if end < 0:
+            continue
+        i = np.arange(a + 1, end)
+        f = (t[i] - t[a]) / (t[end] - t[a])
+        ref = out[a] + f * _wrap(out[end] - out[a])
+        allow = tol + max_rate * np.minimum(t[i] - t[a], t[end] - t[i])
+        bad[i] = np.abs(_wrap(out[i] - ref)) > allow
+        k = end
+        while ji < J.size and J[ji] < end:
+            ji += 1
+    n = int(bad.sum())
+    if n:
+        good = ~bad
+        un = np.unwrap(out[good])
+        out = out.copy()
+        out[bad] = _wrap(np.interp(t[bad], t[good], un))
+    return out, n
+
+
+def label_mismatches(data: MRCLAM, *, max_distance: float = 0.3) -> dict[int, int]:
+    """Landmark subjects whose measurements fit another surveyed landmark better than their own.
+
+    Every landmark measurement is placed in the world from the robot's Vicon pose at its time
+    (interpolated; measurements outside the ground truth are skipped); a subject whose median
+    placed position is more than ``max_distance`` from its own surveyed position and within
+    ``max_distance`` of another's is reported.
+
+    Parameters
+    ----------
+    data : MRCLAM
+    max_distance : float
+        Metres.
+
+    Returns
+    -------
+    dict[int, int]
+        ``{subject in the files: subject whose position its measurements fit}`` (dataset 1:
+        ``{11: 17, 17: 11}``).
+    """
+    placed: dict[int, list[Array]] = {}
+    for r in data.robots:
+        lm, _ = r.split_measurements()
+        gt_t = r.groundtruth_time
+        if gt_t.size < 2 or len(lm) == 0:
+            continue
+        ok = (lm.time >= gt_t[0]) & (lm.time <= gt_t[-1])
+        tq = lm.time[ok]
+        x = np.interp(tq, gt_t, r.groundtruth[:, 0])
+        y = np.interp(tq, gt_t, r.groundtruth[:, 1])
+        h = np.interp(tq, gt_t, np.unwrap(r.groundtruth[:, 2]))
+        z = lm.z[ok]
+        px = x + z[:, 0] * np.cos(h + z[:, 1])
+        py = y + z[:, 0] * np.sin(h + z[:, 1])
+        for s in np.unique(lm.subject[ok]).tolist():
+            m = lm.subject[ok] == s
+            placed.setdefault(int(s), []).append(np.stack([px[m], py[m]], axis=-1))
+    out: dict[int, int] = {}
+    for s, parts in sorted(placed.items()):
+        if s not in data.landmark_subjects:
+            continue
+        med = np.median(np.concatenate(parts), axis=0)
+        dist = np.hypot(data.landmarks[:, 0] - med[0], data.landmarks[:, 1] - med[1])
+        own = float(dist[data.landmark_subjects == s][0])
+        j = int(np.argmin(dist))
+        if own > max_distance and dist[j] <= max_distance:
+            out[s] = int(data.landmark_subjects[j])
+    return out
+
+
 def _has_header(path: Path) -> bool:
     with _open_text(path) as f:
         for line in f:
@@ -346,7 +496,7 @@ def read_mrclam(folder: str | os.PathLike, *, synced: bool | None = None) -> MRC
         odo_t = _restore_clock(odo[:, 0]) if synced else odo[:, 0].copy()
         gt_t = _restore_clock(gt[:, 0]) if synced else gt[:, 0].copy()
         pose = gt[:, 1:4].copy()
-        pose[:, 2] = _wrap(pose[:, 2])
+        pose[:, 2], n_rep = repair_wrapped_headings(gt_t, pose[:, 2])
         robots.append(
             MRCLAMRobot(
                 number=n,
@@ -356,6 +506,7 @@ def read_mrclam(folder: str | os.PathLike, *, synced: bool | None = None) -> MRC
                 groundtruth_time=gt_t,
                 groundtruth=pose,
                 skipped_barcodes=dict(zip(unknown.tolist(), counts.tolist())),
+                repaired_headings=n_rep,
             )
         )
     return MRCLAM(

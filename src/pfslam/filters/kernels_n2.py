@@ -89,6 +89,7 @@ Array = NDArray[np.float64]
 __all__ = [
     "CallableKernel",
     "FastSumInfo",
+    "MAX_FAST_LEVELS",
     "GaussianKernel",
     "NjitKernel",
     "ScalarGaussianKernel",
@@ -98,6 +99,7 @@ __all__ = [
     "gaussian_log_kernel_sum",
     "log_kernel_matrix_sum",
     "njit_log_kernel_sum",
+    "quantize_variances",
     "scalar_gaussian_log_kernel_sum",
 ]
 
@@ -649,6 +651,54 @@ def _gather(U, lo, h, p, shape, strides, grid, out):  # pragma: no cover - compi
 
 
 @njit(cache=True)
+def _weights1(x, lo, h, p, G, inv_den, wts):  # pragma: no cover - compiled
+    """1-D stencil: first node and Lagrange weights (prefix/suffix products, no divisions)."""
+    s = (x - lo) / h
+    c = int(math.floor(s))
+    if c > G - 1 - p // 2:
+        c = G - 1 - p // 2
+    t = s - c
+    left = 1.0
+    for a in range(p):
+        wts[a] = left
+        left *= t - (a - p // 2 + 1)
+    right = 1.0
+    for a in range(p - 1, -1, -1):
+        wts[a] *= right * inv_den[a]
+        right *= t - (a - p // 2 + 1)
+    return c - p // 2 + 1
+
+
+@njit(cache=True)
+def _spread1(v, w, lo, h, p, G, inv_den, grid):  # pragma: no cover - compiled
+    """:func:`_spread` for d = 1."""
+    wts = np.empty(p)
+    for j in range(v.shape[0]):
+        f = _weights1(v[j], lo, h, p, G, inv_den, wts)
+        wj = w[j]
+        for a in range(p):
+            grid[f + a] += wj * wts[a]
+
+
+@njit(cache=True)
+def _gather1(u, lo, h, p, G, inv_den, grid, out):  # pragma: no cover - compiled
+    """:func:`_gather` for d = 1."""
+    wts = np.empty(p)
+    for i in range(u.shape[0]):
+        f = _weights1(u[i], lo, h, p, G, inv_den, wts)
+        acc = 0.0
+        for a in range(p):
+            acc += wts[a] * grid[f + a]
+        out[i] = acc
+
+
+def _inv_den(p: int) -> Array:
+    """``1 / prod_{b != a} (o_a - o_b)`` for the consecutive integer nodes ``o``."""
+    o = _offsets(p)
+    return np.array([1.0 / np.prod([o[a] - o[b] for b in range(p) if b != a]) for a in range(p)])
+
+
+@njit(cache=True)
 def _weights3(x, lo, h, p, shape, wts, first):  # pragma: no cover - compiled
     cell = np.empty(1, dtype=np.int64)
     row = np.empty(p)
@@ -738,7 +788,10 @@ def _grid_sum(U: Array, V: Array, w: Array, h: float, p: int, m_cut: int) -> tup
     shp = np.array(shape, dtype=np.int64)
     grid = np.zeros(total)
     Vc, Uc = np.ascontiguousarray(V), np.ascontiguousarray(U)
-    if d == 3:
+    if d == 1:
+        inv_den = _inv_den(p)
+        _spread1(Vc[:, 0].copy(), np.ascontiguousarray(w), float(lo[0]), float(h), p, shape[0], inv_den, grid)
+    elif d == 3:
         _spread3(Vc, np.ascontiguousarray(w), lo, float(h), p, shp, grid.reshape(shape))
     else:
         _spread(Vc, np.ascontiguousarray(w), lo, float(h), p, shp, strides, grid)
@@ -748,7 +801,9 @@ def _grid_sum(U: Array, V: Array, w: Array, h: float, p: int, m_cut: int) -> tup
         g = scipy.ndimage.convolve1d(g, taps, axis=k, mode="constant", cval=0.0)
     g = np.ascontiguousarray(g)
     out = np.empty(U.shape[0])
-    if d == 3:
+    if d == 1:
+        _gather1(Uc[:, 0].copy(), float(lo[0]), float(h), p, shape[0], inv_den, g, out)
+    elif d == 3:
         _gather3(Uc, lo, float(h), p, shp, g, out)
     else:
         _gather(Uc, lo, float(h), p, shp, strides, g.reshape(-1), out)
@@ -1034,11 +1089,18 @@ def scalar_gaussian_log_kernel_sum(
     log_w: ArrayLike | None = None,
     *,
     block: int = 2048,
+    method: str = "exact",
+    rtol: float = 1e-4,
+    order: int = 8,
 ) -> Array:
-    """``log sum_j exp(log_w_j) N(x_i; m_j, v_j)`` in 1-D with a variance per component (exact).
+    """``log sum_j exp(log_w_j) N(x_i; m_j, v_j)`` in 1-D with a variance per component.
 
     The heteroscedastic case of :func:`gaussian_log_kernel_sum` (e.g. a proposal linearized at
-    each particle); same blocked, vectorized loop and fallback.
+    each particle); same blocked, vectorized loop and fallback.  ``method="fast"`` needs few
+    distinct variances (at most :data:`MAX_FAST_LEVELS`, e.g. after :func:`quantize_variances`):
+    one fast grid sum per distinct variance, each with the a-priori bound ``B`` relative to its
+    weight, so the total errs by at most ``B`` times the total weight; targets where that does not
+    guarantee relative error ``rtol`` are summed exactly (the guarantee of :func:`fast_gauss_sum`).
 
     Parameters
     ----------
@@ -1050,11 +1112,18 @@ def scalar_gaussian_log_kernel_sum(
         Default uniform.
     block : int
         Sources per cache block.
+    method : {"exact", "fast"}
+    rtol : float
+        Relative error bound of the fast method, every target.
+    order : int
+        Interpolation order of the fast method.
 
     Returns
     -------
     ndarray, shape (N,)
     """
+    if method not in ("exact", "fast"):
+        raise ValueError(f"scalar_gaussian_log_kernel_sum: method must be 'exact' or 'fast', got {method!r}")
     x = _as_points(targets, "scalar_gaussian_log_kernel_sum: targets", 1)[:, 0]
     m = _as_points(means, "scalar_gaussian_log_kernel_sum: means", 1)[:, 0]
     v = np.asarray(variances, dtype=np.float64)
@@ -1069,6 +1138,8 @@ def scalar_gaussian_log_kernel_sum(
     prec = np.ascontiguousarray(1.0 / v)
     x = np.ascontiguousarray(x)
     m = np.ascontiguousarray(m)
+    if method == "fast":
+        return _scalar_fast(x, m, v, a, rtol=rtol, order=order, block=block) + mx - 0.5 * _LOG_2PI
     s = _hsum_blocked(x, m, prec, a, int(block))
     with np.errstate(divide="ignore"):
         out = np.log(s)
@@ -1078,8 +1149,83 @@ def scalar_gaussian_log_kernel_sum(
     return out + mx - 0.5 * _LOG_2PI
 
 
+#: Most distinct variances :func:`scalar_gaussian_log_kernel_sum` sums with ``method="fast"``.
+MAX_FAST_LEVELS = 64
+
+
+def quantize_variances(variances: ArrayLike, ratio: float = 1.5) -> Array:
+    """Round positive variances to the geometric grid ``ratio^k`` (nearest in log space).
+
+    A proposal whose variances are rounded this way is still a valid proposal (it is sampled
+    with the rounded variances), and its mixture density has a fast sum
+    (:func:`scalar_gaussian_log_kernel_sum`); each rounded variance is within a factor
+    ``sqrt(ratio)`` of the original.
+
+    Parameters
+    ----------
+    variances : array_like, shape (M,)
+        Positive, finite.
+    ratio : float
+        Grid ratio, > 1.
+
+    Returns
+    -------
+    ndarray, shape (M,)
+    """
+    v = np.asarray(variances, dtype=np.float64)
+    if v.ndim != 1 or not np.isfinite(v).all() or (v <= 0).any():
+        raise ValueError(
+            f"quantize_variances: variances must be positive and finite, shape (M,), got {v.shape}"
+        )
+    if not ratio > 1.0:
+        raise ValueError(f"quantize_variances: ratio must be > 1, got {ratio}")
+    lr = math.log(ratio)
+    return np.exp(np.round(np.log(v) / lr) * lr)
+
+
+def _scalar_fast(x: Array, m: Array, v: Array, a: Array, *, rtol: float, order: int, block: int) -> Array:
+    """Fast scaled sum ``log sum_j exp(a_j - (x_i - m_j)^2 / (2 v_j))`` (``a`` includes ``-log sd``)."""
+    if not 0 < rtol < 0.1:
+        raise ValueError(f"fast Gaussian sum: rtol must be in (0, 0.1), got {rtol}")
+    levels, inv = np.unique(v, return_inverse=True)
+    if levels.shape[0] > MAX_FAST_LEVELS:
+        raise ValueError(
+            f"scalar_gaussian_log_kernel_sum: {levels.shape[0]} distinct variances > {MAX_FAST_LEVELS}; "
+            "use method='exact' or quantize_variances"
+        )
+    w = np.exp(a)
+    total = np.zeros(x.shape[0])
+    eb = 0.0
+    for k, lv in enumerate(levels):
+        sel = inv == k
+        sd = math.sqrt(float(lv))
+        wk = w[sel]
+        sk, info = fast_gauss_sum(
+            (x / sd)[:, None], (m[sel] / sd)[:, None], wk, bound=rtol * 1e-3, order=order
+        )
+        total += sk
+        eb += info.bound * float(wk.sum())
+    need = np.flatnonzero(~(total >= eb * (2.0 + 1.0 / rtol)))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.log(total)
+    if need.size:
+        prec = np.ascontiguousarray(1.0 / v)
+        xs = np.ascontiguousarray(x[need])
+        sx = _hsum_blocked(xs, m, prec, a, int(block))
+        with np.errstate(divide="ignore"):
+            ox = np.log(sx)
+        bad = np.flatnonzero(~(sx >= _TINY))
+        if bad.size:
+            _hsum_shifted(xs, m, prec, a, bad.astype(np.int64), ox)
+        out[need] = ox
+    return out
+
+
 class ScalarGaussianKernel:
-    """1-D Gaussian kernels ``N(x; m_j, v_j)`` with one variance per source (exact sums only).
+    """1-D Gaussian kernels ``N(x; m_j, v_j)`` with one variance per source.
+
+    Exact sums always; fast sums (``has_fast_sum``) when the variances take at most
+    :data:`MAX_FAST_LEVELS` distinct values (see :func:`quantize_variances`).
 
     Parameters
     ----------
@@ -1092,6 +1238,14 @@ class ScalarGaussianKernel:
         self.variances = np.asarray(variances, dtype=np.float64)
         if self.variances.shape != (self.means.shape[0],) or not (self.variances > 0).all():
             raise ValueError("ScalarGaussianKernel: variances must be positive, one per mean")
+        self._n_levels: int | None = None
+
+    @property
+    def has_fast_sum(self) -> bool:
+        """Whether :meth:`log_sum` accepts ``method="fast"`` (few distinct variances)."""
+        if self._n_levels is None:
+            self._n_levels = int(np.unique(self.variances).shape[0])
+        return self._n_levels <= MAX_FAST_LEVELS
 
     @property
     def M(self) -> int:
@@ -1120,12 +1274,13 @@ class ScalarGaussianKernel:
         return -0.5 * (_LOG_2PI + np.log(self.variances)[None, :] + e * e / self.variances[None, :])
 
     def log_sum(self, x: ArrayLike, log_w: ArrayLike, *, method: str = "exact", rtol: float = 1e-4) -> Array:
-        """``log sum_j exp(log_w_j) k(x_i | j)`` (exact; ``method`` must be ``"exact"``)."""
-        if method != "exact":
+        """``log sum_j exp(log_w_j) k(x_i | j)``; ``method="fast"`` needs :attr:`has_fast_sum`."""
+        if method == "fast" and not self.has_fast_sum:
             raise ValueError(
-                "ScalarGaussianKernel.log_sum: only method='exact' (no fast sum for varying widths)"
+                "ScalarGaussianKernel.log_sum: method='fast' needs at most "
+                f"{MAX_FAST_LEVELS} distinct variances (see quantize_variances)"
             )
-        return scalar_gaussian_log_kernel_sum(x, self.means, self.variances, log_w)
+        return scalar_gaussian_log_kernel_sum(x, self.means, self.variances, log_w, method=method, rtol=rtol)
 
 
 class CallableKernel:

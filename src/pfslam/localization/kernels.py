@@ -13,6 +13,8 @@ Implemented here:
 * :func:`beam_loglik_kernel` — beam model (Table 6.1) from expected ranges (cast exactly by
   :func:`pfslam.maps.cast_rays` with its free-square index).
 * :func:`normalize_kernel` — log-sum-exp normalization of log-weights.
+* :func:`temper_kernel` — the largest tempering exponent ``beta`` that keeps the effective sample
+  size of ``logw + beta ll`` above a target (bisection; annealed importance sampling, Neal 2001).
 * :func:`kld_draw_kernel` — the sequential draw of KLD sampling (Fox 2003, Table 1; Thrun et al.
   Table 8.4): i.i.d. draws from the weights (or, with the augmented-MCL probability, from a pool of
   random poses), bins counted as they fill, stop at Fox's chi-square bound.
@@ -210,6 +212,56 @@ def normalize_kernel(logw, out):
     for i in range(logw.shape[0]):
         out[i] /= tot
     return m + math.log(tot)
+
+
+@njit(cache=True)
+def _ess_tempered(logw, ll, beta):
+    m = -np.inf
+    for i in range(logw.shape[0]):
+        v = logw[i] + beta * ll[i]
+        if v > m:
+            m = v
+    if not math.isfinite(m):
+        return 0.0
+    s1 = 0.0
+    s2 = 0.0
+    for i in range(logw.shape[0]):
+        e = math.exp(logw[i] + beta * ll[i] - m)
+        s1 += e
+        s2 += e * e
+    return s1 * s1 / s2
+
+
+@njit(cache=True)
+def temper_kernel(logw, ll, target, iters):
+    """Largest ``beta`` in ``(0, 1]`` with ``ESS(logw + beta ll) >= target`` (bisection).
+
+    Parameters
+    ----------
+    logw, ll : (N,) float64
+        Log-weights and log-likelihoods, both finite (the caller drops the others).
+    target : float
+        Minimum effective sample size.
+    iters : int
+        Bisection steps.
+
+    Returns
+    -------
+    float
+        1 if the untempered update already keeps the ESS, else the bisection's lower end (at least
+        ``1e-6``).  The ESS decreases as ``beta`` grows, so the bisection brackets the answer.
+    """
+    if logw.shape[0] < 2 or _ess_tempered(logw, ll, 1.0) >= target:
+        return 1.0
+    lo = 0.0
+    hi = 1.0
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        if _ess_tempered(logw, ll, mid) >= target:
+            lo = mid
+        else:
+            hi = mid
+    return max(lo, 1e-6)
 
 
 @njit(cache=True)

@@ -66,7 +66,7 @@ from pfslam.geometry import between, compose, wrap_angle
 from pfslam.types import LaserScan
 
 from .cluster import PoseEstimate, dominant_cluster
-from .kernels import kld_draw_kernel, normalize_kernel
+from .kernels import kld_draw_kernel, normalize_kernel, temper_kernel
 from .kld import KLDConfig, dense_bin_keys
 from .sampling import MapView, gaussian_poses, uniform_free_poses
 from .sensors import (
@@ -963,33 +963,15 @@ class MCL:
 _PROVISIONAL_RATIO = 0.5
 
 
-def _ess_of(logw: Array) -> float:
-    m = float(logw.max())
-    if not math.isfinite(m):
-        return 0.0
-    w = np.exp(logw - m)
-    return float(w.sum() ** 2 / np.dot(w, w))
-
-
 def _temper(logw: Array, ll: Array, target: float, iters: int = 30) -> float:
     """Largest ``beta`` in ``(0, 1]`` with ``ESS(logw + beta ll) >= target``.
 
-    Bisection: the ESS decreases as ``beta`` grows.
+    Bisection (the ESS decreases as ``beta`` grows), compiled: :func:`~.kernels.temper_kernel`.
     """
     ok = np.isfinite(ll) & np.isfinite(logw)
     if ok.sum() < 2:
         return 1.0
-    lw, l = logw[ok], ll[ok]
-    if _ess_of(lw + l) >= target:
-        return 1.0
-    lo, hi = 0.0, 1.0
-    for _ in range(iters):
-        mid = 0.5 * (lo + hi)
-        if _ess_of(lw + mid * l) >= target:
-            lo = mid
-        else:
-            hi = mid
-    return max(lo, 1e-6)
+    return float(temper_kernel(np.ascontiguousarray(logw[ok]), np.ascontiguousarray(ll[ok]), target, iters))
 
 
 def _logsumexp(a: Array) -> float:

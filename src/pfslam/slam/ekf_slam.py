@@ -75,6 +75,10 @@ class EKFSLAMConfig:
     outlier : float or None
         Known association: discard a measurement whose ``d2`` exceeds this quantile; ``None`` keeps
         all.
+    reinitialize_seen : int
+        Known association: a landmark observed at most this many times whose next measurement
+        fails the ``outlier`` gate is removed and initialized again from that measurement (a
+        landmark started from one bad sighting would otherwise reject every later one); 0: off.
     jcbb_alpha : float
         Significance of the joint test of JCBB.
     jcbb_max_nodes : int
@@ -90,6 +94,7 @@ class EKFSLAMConfig:
     gate: float = 0.99
     new_landmark: float = 0.9999
     outlier: float | None = 0.9999
+    reinitialize_seen: int = 1
     jcbb_alpha: float = 0.01
     jcbb_max_nodes: int = 20000
     prune: bool = False
@@ -108,6 +113,8 @@ class EKFSLAMConfig:
             raise ValueError(f"EKFSLAMConfig: outlier must be in (0, 1) or None, got {self.outlier}")
         if self.new_landmark < self.gate:
             raise ValueError("EKFSLAMConfig: new_landmark must be >= gate")
+        if int(self.reinitialize_seen) < 0:
+            raise ValueError(f"EKFSLAMConfig: reinitialize_seen must be >= 0, got {self.reinitialize_seen}")
 
 
 class EKFSLAMState:
@@ -550,6 +557,7 @@ class EKFSLAM:
             return StepInfo(assoc, new, float("nan"), 0, self._prune(state, [], max_range, fov))
         pairs: list[tuple[int, int]] = []
         to_add: list[tuple[int, int]] = []  # (measurement, label)
+        restart: list[int] = []  # slots to initialize again (known association)
         if not cfg.unknown_association:
             seen_new: set[int] = set()
             slots = np.array([state.slot_of.get(int(i), -1) if i >= 0 else -1 for i in ii], dtype=np.int64)
@@ -560,6 +568,10 @@ class EKFSLAM:
                     nu, S, d2, _, _ = self._individual(state, slots[have], zz[have], RR[have])
                     ok = d2[np.arange(have.size), np.arange(have.size)] < self._outlier_gate
                 pairs = [(int(i), int(slots[i])) for i, g in zip(have, ok) if g]
+                for i, g in zip(have, ok):
+                    if not g and state.seen[slots[i]] <= cfg.reinitialize_seen:
+                        restart.append(int(slots[i]))
+                        to_add.append((int(i), int(ii[i])))
             for i in np.flatnonzero((slots < 0) & (ii >= 0)):
                 if int(ii[i]) not in seen_new and zz[i, 0] > cfg.min_new_range:
                     seen_new.add(int(ii[i]))
@@ -609,7 +621,10 @@ class EKFSLAM:
             assoc[i] = state.ids[j]
             state.seen[j] += 1
             observed.append(j)
+        labels = [int(state.ids[j]) for j in restart]
         pruned = self._prune(state, observed, max_range, fov)  # before the new ones (counter 1)
+        if labels:  # pruning may have renumbered the slots
+            self.remove_landmarks(state, [state.slot_of[lb] for lb in labels if lb in state.slot_of])
         for i, label in to_add:
             self.add_landmark(state, zz[i], RR[i], label)
             assoc[i] = label

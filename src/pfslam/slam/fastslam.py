@@ -90,6 +90,12 @@ class FastSLAMConfig:
         Known association: treat observations beyond the ``outlier`` gate as clutter.
     outlier : float
         Chi-square quantile of that gate.
+    reinitialize_seen : int
+        Known association: a landmark observed at most this many times whose next observation
+        fails the ``outlier`` gate is initialized again from that observation (weighing the
+        new-landmark density): a landmark started from one bad sighting (a misread bearing, a
+        short range at the edge of the camera's reach) would otherwise reject every later
+        sighting.  0 turns this off.
     prune : bool or None
         Existence counters; default: on with unknown association, off with known.
     resample_threshold : float
@@ -108,6 +114,7 @@ class FastSLAMConfig:
     new_landmark: float = 0.999
     robust: bool = True
     outlier: float = 0.9999
+    reinitialize_seen: int = 1
     prune: bool | None = None
     resample_threshold: float = 0.5
     resampler: str = "systematic"
@@ -129,6 +136,8 @@ class FastSLAMConfig:
             )
         if int(self.block_size) < 1:
             raise ValueError(f"FastSLAMConfig: block_size must be >= 1, got {self.block_size}")
+        if int(self.reinitialize_seen) < 0:
+            raise ValueError(f"FastSLAMConfig: reinitialize_seen must be >= 0, got {self.reinitialize_seen}")
         if not self.cull_margin >= 0:
             raise ValueError(f"FastSLAMConfig: cull_margin must be >= 0, got {self.cull_margin}")
         get_resampler(self.resampler)
@@ -537,6 +546,7 @@ def _step_kernel(  # pragma: no cover - compiled
     unknown,
     robust,
     gate_d2,
+    reinit_seen,
     prune,
     max_range,
     half_fov,
@@ -619,6 +629,11 @@ def _step_kernel(  # pragma: no cover - compiled
                     lw += logp0[k]
                     continue
                 if robust and res[9] > gate_d2:
+                    if pseen[blk, o] <= reinit_seen:  # started from one bad sighting: start again
+                        kind[k] = 2
+                        used[k] = j
+                        lw += logp0[k]
+                        continue
                     lw += best + 0.5 * (res[9] - gate_d2)  # the density at the gate
                     continue
             else:
@@ -954,6 +969,7 @@ class FastSLAM:
             bool(cfg.unknown_association),
             bool(cfg.robust),
             self._d2_new if cfg.unknown_association else self._d2_outlier,
+            int(cfg.reinitialize_seen) if not cfg.unknown_association else 0,
             bool(cfg.pruning),
             float(max_range),
             0.5 * float(fov),

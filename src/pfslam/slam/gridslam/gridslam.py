@@ -20,10 +20,10 @@ robot moved ``linearUpdate`` metres or turned ``angularUpdate`` radians since th
    (selective resampling, sec. V of the paper).
 
 Scans between updates are not processed; their poses are chained by odometry from the last corrected
-pose of the chosen particle (``docs/design.md``, "Files"), or, with ``refine_between``, matched at the
-end against that particle's map from those chained poses.  Trajectories are kept as a tree of nodes
-(GMapping's ``TNode``): every update adds one node per particle pointing at its parent, so the path of
-any particle, with all its resampling history, is read back at the end.
+pose of the chosen particle (``docs/design.md``, "Files") and then, with ``refine_between`` (the
+default), matched at the end against that particle's map from those chained poses.  Trajectories are
+kept as a tree of nodes (GMapping's ``TNode``): every update adds one node per particle pointing at
+its parent, so the path of any particle, with all its resampling history, is read back at the end.
 
 Motion model: GMapping's (``MotionModel::drawFromMotion``): for an odometry increment
 ``(dx, dy, dth)`` in the frame of the previous pose the noise standard deviations are
@@ -153,6 +153,15 @@ class GridSLAMParams:
     normals : bool
         Point-to-line distances for end points with a surface normal (False: point to point, as
         GMapping; see :mod:`.scanmatch`).
+    proposal_cov : {"point", "line"}
+        Hessian of the Laplace approximation that places the improved proposal's nodes: from the
+        point-to-point residuals of the matcher ("point": every matched end point constrains both
+        translations, so along a featureless corridor the nodes sit millimetres from the match and the
+        proposal pins the pose there), or from point-to-line residuals where the scan gives an end point a
+        surface normal ("line": a wall constrains only its normal direction, so along a corridor the
+        Hessian is the motion prior's and the nodes, hence the fitted Gaussian, reach as far along it as
+        the target allows; Grisetti et al. 2007, sec. IV, fig. 2).  The target itself is unchanged.
+        Default "line": on the semi-real logs and Killian it lowered the relation error (BENCHMARKS.md).
     resampler : str
         Name of a resampler of :mod:`pfslam.filters.resampling` ("systematic").
     best : {"weight", "cumulative"}
@@ -160,7 +169,8 @@ class GridSLAMParams:
         increments since the start (its whole lineage; "cumulative", the default).
     refine_between : bool
         After the run, match each scan between updates against the chosen particle's final map,
-        starting from its odometry-chained pose (False: keep the odometry-chained poses).
+        starting from its odometry-chained pose (True, the default: it lowered the relation error on
+        every log measured; False: keep the odometry-chained poses).
     tile_bits : int
         Tiles of ``2**tile_bits`` cells square (6: 64 x 64).
     """
@@ -194,9 +204,10 @@ class GridSLAMParams:
     proposal: str = "improved"
     proposal_rule: str = "cubature"
     normals: bool = False
+    proposal_cov: str = "line"
     resampler: str = "systematic"
     best: str = "cumulative"
-    refine_between: bool = False
+    refine_between: bool = True
     tile_bits: int = 6
 
     def __post_init__(self) -> None:
@@ -248,6 +259,10 @@ class GridSLAMParams:
             raise ValueError(
                 f"GridSLAMParams.proposal_rule: expected 'cubature' or 'hermite', got {self.proposal_rule!r}"
             )
+        if self.proposal_cov not in ("point", "line"):
+            raise ValueError(
+                f"GridSLAMParams.proposal_cov: expected 'point' or 'line', got {self.proposal_cov!r}"
+            )
         if self.best not in ("weight", "cumulative"):
             raise ValueError(f"GridSLAMParams.best: expected 'weight' or 'cumulative', got {self.best!r}")
         get_resampler(self.resampler)
@@ -297,6 +312,9 @@ class PreparedScan:
         Whether each traced beam ends on an obstacle.
     offset : ndarray, shape (3,)
         Laser pose in the robot frame.
+    cov_normals : ndarray, shape (M, 2), optional
+        Normals for the proposal's Laplace approximation (``GridSLAMParams.proposal_cov``; default
+        ``normals``).
     """
 
     points: Array
@@ -305,6 +323,7 @@ class PreparedScan:
     angles: Array
     is_hit: NDArray[np.bool_]
     offset: Array
+    cov_normals: Array | None = None
 
 
 def prepare_scan(scan: LaserScan, params: GridSLAMParams) -> PreparedScan:
@@ -332,15 +351,28 @@ def prepare_scan(scan: LaserScan, params: GridSLAMParams) -> PreparedScan:
     ly = r[idx] * np.sin(a[idx])
     pts_l = np.stack([lx, ly], axis=1)
     nl = scan_normals(pts_l) if (idx.size and params.normals) else np.zeros((idx.size, 2))
+    if params.proposal_cov == "line" and idx.size:
+        # grazing hits on a wall lie far apart: bridge wider gaps (the line fit still has to hold)
+        nc = scan_normals(pts_l, max_gap=1.0)
+    else:
+        nc = None
     sel = slice(None, None, params.lskip + 1)
     pts_l, nl = pts_l[sel], nl[sel]
+    nc = None if nc is None else nc[sel]
     pts = np.stack(
         [off[0] + c * pts_l[:, 0] - s * pts_l[:, 1], off[1] + s * pts_l[:, 0] + c * pts_l[:, 1]], axis=1
     )
-    nrm = np.stack([c * nl[:, 0] - s * nl[:, 1], s * nl[:, 0] + c * nl[:, 1]], axis=1)
+
+    def rot(v: Array) -> Array:
+        return np.ascontiguousarray(np.stack([c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1]], axis=1))
+
+    nrm = rot(nl)
+    if nc is not None:
+        nc = rot(nc)
     return PreparedScan(
         points=np.ascontiguousarray(pts),
-        normals=np.ascontiguousarray(nrm),
+        normals=nrm,
+        cov_normals=nrm if nc is None else nc,
         ranges=np.ascontiguousarray(r_ins[keep]),
         angles=np.ascontiguousarray(a[keep]),
         is_hit=np.ascontiguousarray(hit[keep]),
@@ -593,7 +625,8 @@ class GridSLAM:
         guide = int(np.argmax(self._logw))
         t1 = time.perf_counter()
         _propose_many(
-            m.table, m.tx0, m.ty0, m.bits, m.inv_res, m.resolution, m.cells, prep.points, prep.normals, pred,
+            m.table, m.tx0, m.ty0, m.bits, m.inv_res, m.resolution, m.cells, prep.points, prep.normals,
+            prep.normals if prep.cov_normals is None else prep.cov_normals, pred,
             std, z, _PROPOSALS[p.proposal], self._sigmas, p.lsigma, self._ell_t, self._w_t,
             math.log(p.outlier), 1.0 / p.pgain, 1.0 / p.ogain, p.iterations, min_in, n_rot, 0.5 * p.astep,
             guide, n_rot,

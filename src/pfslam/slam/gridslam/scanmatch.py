@@ -39,7 +39,12 @@ Improved proposal (Grisetti, Stachniss & Burgard, IEEE T-RO 23(1), 2007, sec. IV
     estimate of ``p(z_t | m, x_{t-1}, u)`` that multiplies the particle's weight
     (:func:`proposal_gaussian`).  Where the scan constrains the pose the Gaussian is as narrow as the
     scan allows; along directions it does not constrain (a corridor) it is as wide as the motion model,
-    which is what keeps the particles diverse for closing loops.  If the match fails (few beams agree),
+    which is what keeps the particles diverse for closing loops -- provided the Laplace approximation
+    knows it: the point-to-point Gauss-Newton Hessian gives every matched end point information in both
+    translations, also along a featureless corridor, and would put the nodes millimetres from the match
+    there, pinning the pose.  The kernel therefore takes the Hessian with point-to-line residuals where
+    the scan gives an end point a surface normal (``nrm_cov``; ``GridSLAMParams.proposal_cov``), which
+    leaves the along-wall direction to the motion prior.  If the match fails (few beams agree),
     the pose is drawn from the motion prior and weighted by the likelihood there, the standard proposal
     (eq. 6 of the paper).
 
@@ -1021,6 +1026,7 @@ def _propose_many(
     cells,
     pts,
     nrm,
+    nrm_cov,
     pred,
     prior_std,
     z,
@@ -1055,7 +1061,10 @@ def _propose_many(
     translations of ``xy_step_guide`` each side); every particle's matcher
     starts from its prediction corrected by what the guide found, and falls back to a rotation search
     (``n_rot``) when few beams agree.  The target is ``L^gain x prior`` (``L`` the scan likelihood); the
-    log weight increments are ``wgain`` times the log of its normalizer.  Writes ``out_pose (N, 3)``,
+    log weight increments are ``wgain`` times the log of its normalizer.  ``nrm`` are the normals of the
+    likelihood, ``nrm_cov`` those of the Laplace approximation that places the nodes (point to line
+    where a normal exists: flat along a wall, so the nodes reach along a corridor; see
+    ``GridSLAMParams.proposal_cov``).  Writes ``out_pose (N, 3)``,
     ``out_logw (N,)`` (log weight increments) and ``out_info (N, 4)``.
 
     Proposal of a matched particle: the Laplace approximation ``N(x^, H^-1)`` of the target (``H`` the
@@ -1161,11 +1170,12 @@ def _propose_many(
             )
             failed = n_in < min_inliers
         if not failed:
-            # Laplace approximation at the match (likelihood width lsigma), then the Hermite nodes
+            # Laplace approximation at the match (likelihood width lsigma), then the Hermite nodes;
+            # its Hessian is taken with the normals ``nrm_cov`` (point to line where a wall is seen)
             _objective(
                 x,
                 pts,
-                nrm,
+                nrm_cov,
                 table,
                 n,
                 tx0,

@@ -1,0 +1,143 @@
+"""Tests of the laser loop-closure refiner (pfslam.slam.graph.refine) on a simulated office with loops."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pfslam.eval.trajectory import ate
+from pfslam.geometry import between
+from pfslam.sim import scenario
+from pfslam.sim.world import make_office
+from pfslam.slam.graph.refine import (
+    RefineParams,
+    _match,
+    _reverse_score,
+    keyframe_indices,
+    reference_points,
+    refine_trajectory,
+    scan_points,
+)
+
+PARAMS = RefineParams(match_range=12.0)
+
+
+@pytest.fixture(scope="module")
+def office_run():
+    """Two laps of the corridors of a small (24 m x 18 m) office, 2 Hz scans of 180 beams to 12 m,
+    odometry noise twice the simulator's default: the odometry drifts to ~1 m ATE."""
+    return scenario.simulate(
+        1,
+        world=make_office(1, 24, 18),
+        n_loops=2,
+        visit_rooms=0.0,
+        rate=2.0,
+        lidar={"n_beams": 180, "max_range": 12.0},
+        alpha=[0.02, 0.005, 0.02, 0.005],
+    )
+
+
+@pytest.fixture(scope="module")
+def refined(office_run):
+    return refine_trajectory(office_run.scans, office_run.odom_poses, params=PARAMS)
+
+
+def test_refiner_brings_ate_to_bound(office_run, refined):
+    """From the drifted odometry (ATE RMSE ~0.96 m for this seed) the refiner reaches ATE RMSE < 0.05 m
+    and max < 0.12 m; measured 0.021 m / 0.047 m.  It closes loops (>= 20 accepted)."""
+    r = office_run
+    poses, info = refined
+    a0 = ate(r.timestamps, r.odom_poses, r.timestamps, r.true_poses).summary()
+    a1 = ate(r.timestamps, poses, r.timestamps, r.true_poses).summary()
+    assert a0["ate_rmse"] > 0.5
+    assert a1["ate_rmse"] < 0.05
+    assert a1["ate_max"] < 0.12
+    assert info.loops.shape[0] >= 20
+    assert poses.shape == r.odom_poses.shape
+
+
+def test_accepted_loops_are_correct(office_run, refined):
+    """Every accepted loop edge agrees with the true relative pose to 0.15 m and 0.03 rad."""
+    _, info = refined
+    T = office_run.true_poses[info.keyframes]
+    loop = np.abs(info.graph.edges[:, 0] - info.graph.edges[:, 1]) != 1
+    err = between(
+        between(T[info.graph.edges[loop, 0]], T[info.graph.edges[loop, 1]]), info.graph.measurements[loop]
+    )
+    assert np.hypot(err[:, 0], err[:, 1]).max() < 0.15
+    assert np.abs(err[:, 2]).max() < 0.03
+
+
+def test_wrong_candidates_rejected(office_run):
+    """Verification against true poses.  A keyframe's scan matched against the submap of a keyframe 6-12 m
+    away (a wrong candidate, searched over a 3 m window round that submap): at most 1 in 10 passes the
+    three tests (score, uniqueness, reverse score) -- an office's corridors repeat, and the rest is left
+    to the robust kernel; measured 1 of 40 on seeds 1, 2, 5 together 1 of 120.  Matched against a
+    keyframe of the other lap within 0.5 m: always accepted, within 0.1 m and 0.03 rad of the truth."""
+    r = office_run
+    p = PARAMS
+    kf = keyframe_indices(r.odom_poses, p.keyframe_distance, p.keyframe_angle)
+    T = r.true_poses[kf]
+    pts = [scan_points(r.scans[k], max_range=p.match_range, spacing=p.point_spacing) for k in kf]
+    refs = [
+        reference_points(r.scans[k], max_range=p.match_range, max_gap=p.ref_max_gap, spacing=p.resolution)
+        for k in kf
+    ]
+
+    def accepted(m, i, j):
+        if m is None or m.score < p.min_score or m.second > p.max_ambiguity * m.score:
+            return False
+        return _reverse_score(refs[j], m.pose, pts[i], T[i], p) >= p.min_reverse_score
+
+    rng = np.random.default_rng(0)
+    n = len(kf)
+    wrong, right, n_wrong_ok = 0, 0, 0
+    for _ in range(600):
+        i, j = sorted(rng.choice(n, 2, replace=False))
+        if j - i < p.loop_min_separation:
+            continue
+        d = np.hypot(*(T[i, :2] - T[j, :2]))
+        ref = range(max(0, i - p.loop_submap), min(n, i + p.loop_submap + 1))
+        if 6.0 < d < 12.0 and wrong < 30:
+            guess = T[j] + np.array([*(T[i, :2] - T[j, :2]) * (1 - 2.5 / d), 0.0])  # window misses j
+            m = _match(refs, T, ref, pts[j], guess, 3.0, 0.3, p, 20.0)
+            n_wrong_ok += accepted(m, i, j)
+            wrong += 1
+        elif d < 0.5 and right < 8:
+            m = _match(refs, T, ref, pts[j], T[j] + np.array([0.4, -0.3, 0.1]), 1.0, 0.3, p, 20.0)
+            assert accepted(m, i, j), (i, j, m)
+            e = between(T[j], m.pose)
+            assert np.hypot(e[0], e[1]) < 0.1 and abs(e[2]) < 0.03
+            right += 1
+    assert wrong >= 20 and right >= 3
+    assert n_wrong_ok <= 0.1 * wrong
+
+
+def test_no_loops_keeps_odometry_shape():
+    """A straight run without revisits: no loop candidates, and the refined trajectory is the input
+    where the scan matches confirm it (a corridor, matched against itself)."""
+    from pfslam.types import LaserScan
+
+    K = 40
+    poses = np.column_stack([0.2 * np.arange(K), np.zeros(K), np.zeros(K)])
+    ang = np.linspace(-np.pi / 2, np.pi / 2, 181)
+    scans = []
+    for k in range(K):
+        # walls at y = +-1 and a wall across at x = 12
+        with np.errstate(divide="ignore"):
+            ry = np.where(np.sin(ang) != 0, 1.0 / np.abs(np.sin(ang)), np.inf)
+            rx = np.where(np.cos(ang) > 0, (12.0 - poses[k, 0]) / np.cos(ang), np.inf)
+        rr = np.minimum(np.minimum(ry, rx), 30.0)
+        scans.append(LaserScan(float(k), rr, ang, 30.0, poses[k].copy(), poses[k].copy()))
+    out, info = refine_trajectory(scans, poses, params=PARAMS)
+    assert info.loops.shape[0] == 0 and info.candidates == 0
+    np.testing.assert_allclose(out, poses, atol=0.06)
+
+
+def test_bad_inputs(office_run):
+    with pytest.raises(ValueError, match="poses"):
+        refine_trajectory(office_run.scans[:5], np.zeros((4, 3)))
+    with pytest.raises(ValueError):
+        RefineParams(resolution=0.0)
+    with pytest.raises(ValueError):
+        RefineParams(robust="tukey")
