@@ -44,7 +44,7 @@ ALGOS = ("ekf", "fastslam1", "fastslam2", "fastslam2-unknown")
 BOUND = "localization-true-map"
 
 
-def _make(algo: str, n_particles: int):
+def _make(algo: str, n_particles: int, existence_hit: int = 1):
     from pfslam.slam.ekf_slam import EKFSLAM
     from pfslam.slam.fastslam import FastSLAM
 
@@ -53,7 +53,13 @@ def _make(algo: str, n_particles: int):
     if algo == "ekf-unknown":
         return EKFSLAM(unknown_association=True)
     version = 1 if algo.startswith("fastslam1") else 2
-    return FastSLAM(version=version, n_particles=n_particles, unknown_association=algo.endswith("unknown"))
+    unknown = algo.endswith("unknown")
+    return FastSLAM(
+        version=version,
+        n_particles=n_particles,
+        unknown_association=unknown,
+        existence_hit=existence_hit if unknown else 1,
+    )
 
 
 def _run(slam, log, seed: int):
@@ -116,7 +122,7 @@ def mrclam(args) -> dict:
                 n_seeds = 1 if algo.startswith("ekf") else args.seeds
                 seeds = list(range(args.seed, args.seed + n_seeds))
                 for seed in seeds:
-                    slam = _make(algo, args.particles)
+                    slam = _make(algo, args.particles, args.existence_hit)
                     t0 = time.perf_counter()
                     c0 = time.thread_time()
                     res = _run(slam, log, seed)
@@ -162,7 +168,13 @@ def mrclam(args) -> dict:
                         f"({duration / max(cpu, 1e-9):5.0f}x real time)",
                         flush=True,
                     )
-    return {"rows": rows, "particles": args.particles, "seed": args.seed, "seeds": args.seeds}
+    return {
+        "rows": rows,
+        "particles": args.particles,
+        "seed": args.seed,
+        "seeds": args.seeds,
+        "existence_hit": args.existence_hit,
+    }
 
 
 def _mrclam_table(res: dict) -> str:
@@ -317,6 +329,9 @@ def main(argv=None) -> int:
     ap.add_argument("--algorithms", default=",".join(ALGOS))
     ap.add_argument("--fastslam", action="store_true", help="victoria: also run FastSLAM 2.0")
     ap.add_argument("--seeds", type=int, default=1, help="mrclam: FastSLAM runs per robot, from --seed")
+    ap.add_argument(
+        "--existence-hit", type=int, default=1, help="unknown association: existence counter increment"
+    )
     ap.add_argument("--bound", action="store_true", help="mrclam: also EKF localization on the surveyed map")
     ap.add_argument("--runs", type=int, default=50)
     ap.add_argument("--steps", type=int, default=150)

@@ -62,7 +62,7 @@ class Kitagawa:
     """x_t = x/2 + 25 x / (1 + x^2) + 8 cos(1.2 t) + v, v ~ N(0, 10); y = x^2 / 20 + w, w ~ N(0, 1).
 
     Control = t.  Proposal: an EKF step linearized at each particle's predicted mean (a 1-D
-    Gaussian with a variance per particle, rounded to the geometric grid ``1.5^k`` so that the
+    Gaussian with a variance per particle, rounded up to the geometric grid ``1.5^k`` so that the
     mixture has a fast sum); first-stage weights: its predictive likelihood.
     """
 
@@ -91,10 +91,10 @@ class Kitagawa:
         return m, S, m + K * (float(y) - m * m / 20.0), self.Q * self.R / S
 
     def proposal(self, particles, t, y):
-        # EKF variances rounded to the grid 1.5^k (nearest in log space): a valid proposal whose
-        # mixture density has a fast sum (one grid per level, ~10 levels)
+        # EKF variances rounded *up* to the grid 1.5^k: a valid proposal, never narrower than the
+        # EKF one, whose mixture density has a fast sum (one grid per level, ~10 levels)
         _, _, mean, var = self._ekf(particles, t, y)
-        return ScalarGaussianKernel(mean, quantize_variances(var, 1.5))
+        return ScalarGaussianKernel(mean, quantize_variances(var, 1.5, mode="up"))
 
     def log_aux(self, particles, t, y):
         m, S, _, _ = self._ekf(particles, t, y)
@@ -307,10 +307,12 @@ def merge_filters(out: Path) -> dict:
                 if r is None:
                     cells.append("-")
                     continue
-                ll = np.array(r["ll"])
-                bs = [np.var(ll[rng.integers(0, ll.size, ll.size)], ddof=1) for _ in range(500)]
-                lo, hi = np.quantile(bs, [0.05, 0.95])
-                v = f"{r['ll_var']:.3g} [{lo:.3g}, {hi:.3g}]"
+                v = f"{r['ll_var']:.3g}"
+                if "ll" in r:  # per-run values kept: bootstrap interval
+                    ll = np.array(r["ll"])
+                    bs = [np.var(ll[rng.integers(0, ll.size, ll.size)], ddof=1) for _ in range(500)]
+                    lo, hi = np.quantile(bs, [0.05, 0.95])
+                    v += f" [{lo:.3g}, {hi:.3g}]"
                 cells.append(f"{v} / {r['mean_var']:.3g} / {r['cpu_s']:.3g} ({r['runs']})")
             print(f"| {label} | " + " | ".join(cells) + " |")
         print(f"\n{model}, equal time: Var x CPU s (log-lik / filtered mean), lower is better")

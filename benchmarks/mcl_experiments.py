@@ -25,11 +25,11 @@ Experiments:
 
 Run ``python benchmarks/mcl_experiments.py --site intel --experiment tracking --out DIR``; results
 go to ``DIR/<site>-<experiment>.json``.  ``--site all`` runs the six sites one after the other.
-Pictures (``docs/localization/``: the tracking estimate over the map, the global-localization error
-over updates)::
+Pictures of Intel (the default site) for ``docs/localization/``: the tracking estimate over the map,
+the global-localization error over updates (the first 25 of the 100 starts)::
 
-    python benchmarks/mcl_experiments.py --site intel --experiment tracking --plot docs/localization
-    python benchmarks/mcl_experiments.py --site intel --experiment global --plot docs/localization
+    python benchmarks/mcl_experiments.py --experiment tracking --plot docs/localization
+    python benchmarks/mcl_experiments.py --experiment global --subset 0:25 --plot docs/localization
 
 ``--preset textbook`` runs the tracking experiment with plain MCL/KLD and ROS AMCL's default
 parameters instead (a reference point in the same harness, see :data:`TEXTBOOK`).

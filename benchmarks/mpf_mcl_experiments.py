@@ -232,6 +232,7 @@ def plot_cost(out: Path, sites, png: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     found = [s for s in sites if (out / f"{s}-mpf-tracking.json").exists()]
     if not found:
@@ -258,6 +259,8 @@ def plot_cost(out: Path, sites, png: Path) -> None:
                 )
         ax.set_xscale("log")
         ax.set_yscale("log")
+        ax.yaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
+        ax.yaxis.set_minor_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
         ax.set_title(site, fontsize=8)
         ax.set_xlabel("CPU ms per update", fontsize=7)
         ax.tick_params(labelsize=6)

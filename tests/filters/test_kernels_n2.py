@@ -273,8 +273,15 @@ def test_quantize_variances_grid():
     k = np.log(q) / np.log(1.5)
     np.testing.assert_allclose(k, np.round(k), atol=1e-9)  # on the grid
     assert (np.abs(np.log(q / v)) <= 0.5 * np.log(1.5) + 1e-12).all()  # nearest in log space
+    u = quantize_variances(v, 1.5, mode="up")
+    ku = np.log(u) / np.log(1.5)
+    np.testing.assert_allclose(ku, np.round(ku), atol=1e-9)
+    assert (u >= v).all() and (u < 1.5 * v * (1 + 1e-12)).all()  # never narrower, within one step
+    np.testing.assert_allclose(quantize_variances(u, 1.5, mode="up"), u)  # grid values stay
     with pytest.raises(ValueError, match="ratio"):
         quantize_variances(v, 1.0)
+    with pytest.raises(ValueError, match="mode"):
+        quantize_variances(v, 1.5, mode="down")
 
 
 def test_scalar_fast_sum_relative_tolerance():

@@ -244,3 +244,27 @@ def test_landmark_started_from_a_bad_sighting_is_started_again(version):
     assert stuck.landmark_seen[0] == 1
     with pytest.raises(ValueError, match="reinitialize_seen"):
         FastSLAMConfig(reinitialize_seen=-1)
+
+
+def test_existence_hit_keeps_rarely_detected_landmarks():
+    from pfslam.slam.frontends.base import log_from_increments
+
+    # standing still facing a landmark at (3, 0) that the sensor reports in one step of three
+    P = 31
+    inc = np.zeros((P - 1, 3))
+    cov = np.broadcast_to(1e-10 * np.eye(3), (P - 1, 3, 3)).copy()
+    steps = np.arange(0, P, 3)
+    z = np.tile([3.0, 0.0], (steps.size, 1))
+    R = np.diag([0.01**2, 0.002**2])
+    log = log_from_increments(
+        np.arange(P, dtype=float), inc, cov, steps, z, R, np.full(steps.size, -1), max_range=8.0, fov=1.0
+    )
+    # counter +1 per sighting, -1 per step in view without one: gone after two misses, started again
+    r1 = FastSLAM(n_particles=5, unknown_association=True).run(log, 0)
+    assert r1.stats["slots_best"] == steps.size and r1.landmark_seen.tolist() == [1]
+    # +4 per sighting: 4 - 2 misses + 4 ... never below 0, one landmark seen every time
+    r4 = FastSLAM(n_particles=5, unknown_association=True, existence_hit=4).run(log, 0)
+    assert r4.stats["slots_best"] == 1 and r4.landmark_seen.tolist() == [steps.size]
+    np.testing.assert_allclose(r4.landmarks, [[3.0, 0.0]], atol=1e-3)
+    with pytest.raises(ValueError, match="existence_hit"):
+        FastSLAMConfig(existence_hit=0)

@@ -1153,13 +1153,12 @@ def scalar_gaussian_log_kernel_sum(
 MAX_FAST_LEVELS = 64
 
 
-def quantize_variances(variances: ArrayLike, ratio: float = 1.5) -> Array:
-    """Round positive variances to the geometric grid ``ratio^k`` (nearest in log space).
+def quantize_variances(variances: ArrayLike, ratio: float = 1.5, *, mode: str = "nearest") -> Array:
+    """Round positive variances to the geometric grid ``ratio^k``.
 
     A proposal whose variances are rounded this way is still a valid proposal (it is sampled
     with the rounded variances), and its mixture density has a fast sum
-    (:func:`scalar_gaussian_log_kernel_sum`); each rounded variance is within a factor
-    ``sqrt(ratio)`` of the original.
+    (:func:`scalar_gaussian_log_kernel_sum`).
 
     Parameters
     ----------
@@ -1167,11 +1166,18 @@ def quantize_variances(variances: ArrayLike, ratio: float = 1.5) -> Array:
         Positive, finite.
     ratio : float
         Grid ratio, > 1.
+    mode : {"nearest", "up"}
+        ``"nearest"`` in log space (within a factor ``sqrt(ratio)``), or ``"up"``: the smallest
+        grid value ``>=`` the variance (within a factor ``ratio``), so that a rounded proposal is
+        never narrower than the original one -- an importance-sampling proposal narrower than the
+        target gives heavy-tailed weights.
 
     Returns
     -------
     ndarray, shape (M,)
     """
+    if mode not in ("nearest", "up"):
+        raise ValueError(f"quantize_variances: mode must be 'nearest' or 'up', got {mode!r}")
     v = np.asarray(variances, dtype=np.float64)
     if v.ndim != 1 or not np.isfinite(v).all() or (v <= 0).any():
         raise ValueError(
@@ -1180,7 +1186,10 @@ def quantize_variances(variances: ArrayLike, ratio: float = 1.5) -> Array:
     if not ratio > 1.0:
         raise ValueError(f"quantize_variances: ratio must be > 1, got {ratio}")
     lr = math.log(ratio)
-    return np.exp(np.round(np.log(v) / lr) * lr)
+    k = np.log(v) / lr
+    # "up": ceil, with a tolerance so that values already on the grid stay there
+    k = np.round(k) if mode == "nearest" else np.ceil(k - 1e-9)
+    return np.maximum(np.exp(k * lr), v) if mode == "up" else np.exp(k * lr)
 
 
 def _scalar_fast(x: Array, m: Array, v: Array, a: Array, *, rtol: float, order: int, block: int) -> Array:

@@ -13,7 +13,10 @@ by the Mahalanobis distance of its innovation; pairs outside a chi-square gate a
 measurements are paired by maximum likelihood (or nearest neighbour) with each landmark used at
 most once per scan, or jointly with JCBB (Neira & Tardós 2001, :mod:`pfslam.slam.association`).
 A measurement far from every landmark (beyond the ``new_landmark`` quantile) starts a new one;
-one between the gates is discarded as ambiguous.  Optional existence counters (Thrun et al.
+one between the gates is discarded as ambiguous.  With known correspondences a measurement beyond
+the ``outlier`` gate is discarded, unless its landmark has been seen only once: then that landmark
+is initialized again from it (``reinitialize_seen``; one bad first sighting would otherwise make
+every later one an outlier).  Optional existence counters (Thrun et al.
 sec. 10.3.3 / 13.8.5) remove landmarks that are not seen when they should be.
 
 Efficiency.  With ``n = 3 + 2L`` the prediction touches only the pose rows and columns (``O(n)``:

@@ -22,7 +22,9 @@
   is; each landmark takes at most one observation per scan.  A new landmark weighs ``p0``, the
   density of a match at that gate under the observation noise alone.  With known association an
   observation beyond the ``outlier`` gate counts as clutter (no update) and weighs the density at
-  the gate, so rejecting it never pays (a bounded, Huber-like penalty).  Deciding by Mahalanobis
+  the gate, so rejecting it never pays (a bounded, Huber-like penalty).  A landmark seen only once
+  whose next observation fails that gate is started again from it (``reinitialize_seen``): a
+  landmark initialized from one bad sighting would otherwise reject every later one.  Deciding by Mahalanobis
   distance rather than by comparing densities with ``p0`` keeps a particle whose pose has become
   uncertain (after a stretch without landmarks) from declaring every sighting clutter.
 * **Existence counters** (Thrun et al. sec. 13.8.5, Table 13.3): ``+1`` when a landmark is observed,
@@ -98,6 +100,12 @@ class FastSLAMConfig:
         sighting.  0 turns this off.
     prune : bool or None
         Existence counters; default: on with unknown association, off with known.
+    existence_hit : int
+        Existence counters: the increment for an observation, and the start value of a new
+        landmark (the decrement for a miss is 1).  With
+        a detection probability ``p_D`` per step in view a real landmark's counter drifts by
+        ``existence_hit * p_D - (1 - p_D)``, so 1 keeps only landmarks seen in more than half of the
+        steps they are in view; larger values keep rarely detected ones.
     resample_threshold : float
         Resample when ``ESS < resample_threshold * n_particles`` (1 resamples every step).
     resampler : str
@@ -116,6 +124,7 @@ class FastSLAMConfig:
     outlier: float = 0.9999
     reinitialize_seen: int = 1
     prune: bool | None = None
+    existence_hit: int = 1
     resample_threshold: float = 0.5
     resampler: str = "systematic"
     block_size: int = 8
@@ -136,6 +145,8 @@ class FastSLAMConfig:
             )
         if int(self.block_size) < 1:
             raise ValueError(f"FastSLAMConfig: block_size must be >= 1, got {self.block_size}")
+        if int(self.existence_hit) < 1:
+            raise ValueError(f"FastSLAMConfig: existence_hit must be >= 1, got {self.existence_hit}")
         if int(self.reinitialize_seen) < 0:
             raise ValueError(f"FastSLAMConfig: reinitialize_seen must be >= 0, got {self.reinitialize_seen}")
         if not self.cull_margin >= 0:
@@ -548,6 +559,7 @@ def _step_kernel(  # pragma: no cover - compiled
     gate_d2,
     reinit_seen,
     prune,
+    hit,
     max_range,
     half_fov,
     reach,
@@ -751,7 +763,7 @@ def _step_kernel(  # pragma: no cover - compiled
                     px, py, pt, pm[blk, o, 0], pm[blk, o, 1], z[k, 0], z[k, 1]
                 )
                 _ekf2(pm[blk, o], pc[blk, o], nr, nb, h00, h01, h10, h11, R[k])
-                pcnt[blk, o] += 1
+                pcnt[blk, o] += hit
                 pseen[blk, o] += 1
                 _expand_box(pbox, blk, pm[blk, o, 0], pm[blk, o, 1])
                 assoc[i, k] = j
@@ -766,7 +778,7 @@ def _step_kernel(  # pragma: no cover - compiled
                 _init_landmark(px, py, pt, z[k, 0], z[k, 1], R[k], m_tmp, c_tmp)
                 pm[blk, o] = m_tmp
                 pc[blk, o] = c_tmp
-                pcnt[blk, o] = 1
+                pcnt[blk, o] = hit
                 pseen[blk, o] = 1
                 pact[blk, o] = True
                 _expand_box(pbox, blk, m_tmp[0], m_tmp[1])
@@ -971,6 +983,7 @@ class FastSLAM:
             self._d2_new if cfg.unknown_association else self._d2_outlier,
             int(cfg.reinitialize_seen) if not cfg.unknown_association else 0,
             bool(cfg.pruning),
+            int(cfg.existence_hit),
             float(max_range),
             0.5 * float(fov),
             float(cfg.cull_margin),

@@ -74,3 +74,30 @@ def test_graph_opt_bad_input(tmp_path):
     )
     with pytest.raises(InputError):
         a.func(a)
+
+
+def test_graph_refine_on_simulated_log(tmp_path):
+    """``graph-refine`` on a simulated CARMEN log: a pose for every scan, closer to the truth than the
+    odometry (ATE RMSE at most a tenth of it), and the keyframe graph written."""
+    from pfslam.datasets.tum import read_tum
+    from pfslam.eval.trajectory import ate
+    from pfslam.sim import scenario
+    from pfslam.sim.world import make_office
+
+    r = scenario.simulate(
+        2, world=make_office(2, 24, 18), n_loops=2, visit_rooms=0.0, rate=2.0,
+        lidar={"n_beams": 180, "max_range": 12.0}, alpha=[0.02, 0.005, 0.02, 0.005],
+    )  # fmt: skip
+    paths = scenario.write_log(r, tmp_path / "sim", picture=False)
+    out = tmp_path / "out"
+    a = _parser().parse_args(
+        ["graph-refine", str(paths["log"]), "--out", str(out), "--quiet", "--set", "match_range=12"]
+    )
+    assert a.func(a) == 0
+    t, P = read_tum(out / "trajectory.tum")
+    assert P.shape == (len(r.scans), 3)
+    a0 = ate(r.timestamps, r.odom_poses, r.timestamps, r.true_poses).summary()["ate_rmse"]
+    a1 = ate(t, P, r.timestamps, r.true_poses).summary()["ate_rmse"]
+    assert a1 < 0.1 * a0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["loops_accepted"] > 10 and (out / "keyframes.g2o").exists()

@@ -372,6 +372,7 @@ def correlative_match(
     unique_distance: float = 0.5,
     unique_angle: float = 0.2,
     second_floor: float = 0.0,
+    subcell: bool = True,
 ) -> MatchResult:
     """Exhaustive (branch-and-bound) search of a scan's pose in a window around a guess.
 
@@ -395,6 +396,9 @@ def correlative_match(
         Second modes are searched only above ``second_floor`` times the best score (``second`` is 0
         when there is none): a caller that only tests ``second > ratio * score`` passes ``ratio`` and
         saves most of the second search.
+    subcell : bool
+        Refine the best pose below the search grid: a parabola through the scores one cell (one
+        angle step) either side, per axis, gives its peak (at most half a step away).
 
     Returns
     -------
@@ -428,6 +432,19 @@ def correlative_match(
         table.pyramid, ix, iy, -nw, nw, -nw, nw, uc, ua, float(second_floor)
     )
     N = pts.shape[0]
-    pose = np.array([g[0] + bx * res, g[1] + by * res, thetas[ba]])
+    ox = oy = oa = 0.0
+    if subcell:
+        fine = table.fine
+        s0 = best
+
+        def peak(sm: float, sp: float) -> float:
+            den = sm - 2.0 * s0 + sp
+            return float(np.clip(0.5 * (sm - sp) / den, -0.5, 0.5)) if den < 0 else 0.0
+
+        ox = peak(_score(fine, ix, iy, ba, bx - 1, by), _score(fine, ix, iy, ba, bx + 1, by))
+        oy = peak(_score(fine, ix, iy, ba, bx, by - 1), _score(fine, ix, iy, ba, bx, by + 1))
+        if 0 < ba < thetas.shape[0] - 1:
+            oa = peak(_score(fine, ix, iy, ba - 1, bx, by), _score(fine, ix, iy, ba + 1, bx, by))
+    pose = np.array([g[0] + (bx + ox) * res, g[1] + (by + oy) * res, thetas[ba] + oa * angle_step])
     pose[2] = (pose[2] + np.pi) % (2 * np.pi) - np.pi
     return MatchResult(pose, float(best) / N, float(second) / N, int(ev))

@@ -21,7 +21,9 @@ by SuperLU (``scipy.sparse.linalg.splu``) in its symmetric mode: a symmetric fil
 the same fill as a sparse Cholesky factor under that ordering, at about twice its memory.
 
 Angles are updated additively and wrapped to ``[-π, π)``; in SE(2) this is an exact parameterization
-of the rotation, so no manifold retraction is needed.
+of the rotation, so no manifold retraction is needed.  ``EQUIV`` records of a graph are not used.
+A poor start (large rotational noise: ``M3500b``) can leave Gauss-Newton short of the optimum;
+:func:`pfslam.slam.graph.lago_initial_guess` gives a linear starting point.
 """
 
 from __future__ import annotations

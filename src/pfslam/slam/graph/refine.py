@@ -3,9 +3,9 @@
 Given the scans of a log and an initial trajectory (raw odometry, or the best particle of a
 Rao-Blackwellized particle filter), :func:`refine_trajectory` builds and optimizes a pose graph in the
 manner of graph-based laser SLAM (Grisetti et al., "A tutorial on graph-based SLAM", IEEE ITS Magazine
-2010, sec. III; Olson, "Recognizing places using spectrally clustered local matches", RAS 2009, for the
-match verification; Hess et al., "Real-time loop closure in 2D LIDAR SLAM", ICRA 2016, for matching a
-scan against a submap by branch and bound):
+2010, sec. III; Olson, "Real-time correlative scan matching", ICRA 2009, and Hess et al., "Real-time loop
+closure in 2D LIDAR SLAM", ICRA 2016, for matching a scan against a submap by branch and bound; the
+robust loop edges after Agarwal et al., ICRA 2013):
 
 1. **Keyframes**: the first scan and every scan after which the initial trajectory has moved
    ``keyframe_distance`` or turned ``keyframe_angle``.
@@ -23,7 +23,8 @@ scan against a submap by branch and bound):
    (``w = loop_submap``) over a window of the candidate radius and ``loop_window_theta`` (+ growth),
    multi-resolution and exhaustive; a match is accepted when its score is at least ``min_score`` and
    its best distinct second mode scores at most ``max_ambiguity`` times as much, and keyframe ``i``'s
-   own scan scores at least ``min_reverse_score`` against ``j``'s scan at the matched pose.
+   own scan scores at least ``min_reverse_score`` against the submap of keyframes ``j - w .. j`` moved
+   by the match (the test in the other direction).
 5. Accepted edges carry a robust kernel (DCS by default) and the graph is re-optimized
    (Gauss-Newton, :func:`.optimize`) whenever a new edge disagrees with the current estimate by more
    than ``reoptimize_xy`` / ``reoptimize_theta``, so that later candidates are searched from the
@@ -46,7 +47,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pfslam.datasets.g2o import PoseGraph
-from pfslam.geometry import between, compose, transform_points
+from pfslam.geometry import between, compose, inverse, transform_points
 from pfslam.types import LaserScan
 
 from .correlative import build_lookup_table, correlative_match
@@ -118,8 +119,9 @@ class RefineParams:
     min_score : float
         Least score of an accepted loop match (mean table value of the scan's points, ``[0, 1]``).
     min_reverse_score : float
-        Least score of the other direction: keyframe ``i``'s scan in the table of keyframe ``j``'s scan
-        at the matched pose (rejects a scan that fits into a larger submap at a wrong place).
+        Least score of the other direction: keyframe ``i``'s scan in the table of the submap of
+        keyframes ``j - loop_submap .. j`` moved by the match (rejects a scan that fits into a larger
+        submap at a wrong place).
     max_ambiguity : float
         Largest ratio of the second-mode score to the best one.
     unique_distance, unique_angle : float
@@ -160,14 +162,14 @@ class RefineParams:
     loop_every: int = 2
     loop_radius: float = 1.0
     loop_radius_growth: float = 0.05
-    loop_max_radius: float = 5.0
+    loop_max_radius: float = 12.0
     loop_window_theta: float = 0.2
     loop_window_theta_growth: float = 0.005
     loop_max_window_theta: float = 0.6
     loop_candidates: int = 2
     loop_submap: int = 5
-    min_score: float = 0.6
-    min_reverse_score: float = 0.45
+    min_score: float = 0.55
+    min_reverse_score: float = 0.35
     max_ambiguity: float = 0.9
     unique_distance: float = 0.5
     unique_angle: float = 0.2
@@ -520,7 +522,9 @@ def refine_trajectory(
             if m is None or m.score < p.min_score or m.second > p.max_ambiguity * m.score:
                 n_rej += 1
                 continue
-            rev = _reverse_score(refs[j], m.pose, pts[i], est[i], p)
+            rev = _reverse_score(
+                refs, est, range(max(0, j - p.loop_submap), j + 1), j, m.pose, pts[i], est[i], p
+            )
             if rev < p.min_reverse_score:
                 n_rej += 1
                 continue
@@ -587,13 +591,24 @@ def _interpolate(P0: Array, kf: NDArray[np.int64], init: Array, est: Array) -> A
     return out
 
 
-def _reverse_score(ref_j: Array, pose_j: Array, pts_i: Array, pose_i: Array, p: RefineParams) -> float:
-    """Score of keyframe ``i``'s scan (at ``pose_i``) in the table of keyframe ``j``'s scan placed at
-    ``pose_j``: the other direction of a loop match."""
-    if ref_j.shape[0] == 0 or pts_i.shape[0] == 0:
+def _reverse_score(
+    refs: list[Array],
+    poses: Array,
+    ref: range,
+    j: int,
+    pose_j: Array,
+    pts_i: Array,
+    pose_i: Array,
+    p: RefineParams,
+) -> float:
+    """Score of keyframe ``i``'s scan (at ``pose_i``) in the table of the submap of keyframes ``ref``
+    (those up to ``j``), moved rigidly so that keyframe ``j`` sits at its matched pose ``pose_j``: the
+    other direction of a loop match."""
+    corr = compose(pose_j, inverse(poses[j]))
+    sub = _submap_points(refs, poses, ref)
+    if sub.shape[0] == 0 or pts_i.shape[0] == 0:
         return 0.0
-    ref = transform_points(pose_j, ref_j)
-    table = build_lookup_table(ref, resolution=p.resolution, sigma=p.sigma, step=1)
+    table = build_lookup_table(transform_points(corr, sub), resolution=p.resolution, sigma=p.sigma, step=1)
     q = transform_points(pose_i, pts_i)
     ix = np.floor((q[:, 0] - table.origin[0]) / p.resolution).astype(np.int64)
     iy = np.floor((q[:, 1] - table.origin[1]) / p.resolution).astype(np.int64)
