@@ -10,7 +10,9 @@ Usage (one experiment at a time; each writes ``<out>/landmark_<name>.json``, a M
 
 * **mrclam** -- every robot of MRCLAM datasets 6 (as released), 1 and 2 (50 Hz copies) alone, with
   EKF SLAM, FastSLAM 1.0 and 2.0 (100 particles, known association) and FastSLAM 2.0 with unknown
-  association.  Robot ATE after aligning the estimate's *first pose* to Vicon at that time;
+  association (existence counters +4 per sighting, -1 per miss: the camera reports a landmark in
+  view in only some of the steps, and +1/-1 removes every landmark seen in fewer than half of them).
+  Robot ATE after aligning the estimate's *first pose* to Vicon at that time;
   landmark RMSE after the same alignment, each estimate paired with the nearest surveyed landmark
   (unmatched ones reported).  Targets: FastSLAM 2.0 ATE <= 0.15 m and landmark RMSE <= 0.10 m;
   unknown association ATE within 1.5x of known.
@@ -330,7 +332,7 @@ def main(argv=None) -> int:
     ap.add_argument("--fastslam", action="store_true", help="victoria: also run FastSLAM 2.0")
     ap.add_argument("--seeds", type=int, default=1, help="mrclam: FastSLAM runs per robot, from --seed")
     ap.add_argument(
-        "--existence-hit", type=int, default=1, help="unknown association: existence counter increment"
+        "--existence-hit", type=int, default=4, help="mrclam, unknown association: existence counter step"
     )
     ap.add_argument("--bound", action="store_true", help="mrclam: also EKF localization on the surveyed map")
     ap.add_argument("--runs", type=int, default=50)

@@ -164,7 +164,8 @@ def test_map_semi_real_reference_is_sharp(tmp_path, dataset_path):
 
 def test_demo_runs(tmp_path):
     out = tmp_path / "demo"
-    assert main(["demo", "--out", str(out), "--quiet", "--loops", "1", "--people", "1"]) == 0
+    args = ["--loops", "1", "--people", "1", "--width", "24", "--height", "18", "--particles", "8"]
+    assert main(["demo", "--out", str(out), "--quiet", *args]) == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["map_agreement"]["precision"] > 0.95
     assert s["map_agreement"]["recall"] > 0.6

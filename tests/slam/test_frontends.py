@@ -319,3 +319,5 @@ def test_cli_writes_outputs(dataset_path, tmp_path):
     assert (out / "slam.png").stat().st_size > 1000
     rc = main(["slam", "fastslam2", "no-such-dataset", "--out", str(out), "--quiet"])
     assert rc == 2
+    bad = ["slam", "fastslam2", str(folder), "--unknown-association", "--existence-hit", "0"]
+    assert main([*bad, "--out", str(out), "--quiet"]) == 2

@@ -53,6 +53,13 @@ def register(algos) -> None:
             p.add_argument("--prune", action="store_true", help="existence counters remove unseen landmarks")
         else:
             p.add_argument("--particles", type=int, default=100, help="number of particles (default 100)")
+            p.add_argument(
+                "--existence-hit",
+                type=int,
+                default=1,
+                help="unknown association: existence counter increment per sighting (default 1; the "
+                "MRCLAM figures use 4)",
+            )
         p.set_defaults(func=run, slam_algorithm=name)
 
 
@@ -101,8 +108,13 @@ def run(args) -> int:
 
         if args.particles < 1:
             raise InputError(f"--particles: expected a number >= 1, found {args.particles}")
+        if args.existence_hit < 1:
+            raise InputError(f"--existence-hit: expected a number >= 1, found {args.existence_hit}")
         slam = FastSLAM(
-            version=1 if algo == "fastslam1" else 2, n_particles=args.particles, unknown_association=unknown
+            version=1 if algo == "fastslam1" else 2,
+            n_particles=args.particles,
+            unknown_association=unknown,
+            existence_hit=args.existence_hit,
         )
 
         def runner(lg, progress=None):

@@ -161,7 +161,9 @@ class GridSLAMParams:
         surface normal ("line": a wall constrains only its normal direction, so along a corridor the
         Hessian is the motion prior's and the nodes, hence the fitted Gaussian, reach as far along it as
         the target allows; Grisetti et al. 2007, sec. IV, fig. 2).  The target itself is unchanged.
-        Default "line": on the semi-real logs and Killian it lowered the relation error (BENCHMARKS.md).
+        Default "point": "line" lowered the relation error on Intel, ACES, Freiburg 079 and Killian
+        (seed 0) but made the filter diverge on Freiburg campus (seeds 0 and 1: 1.27 and 3.52 m mean,
+        max 50 and 148 m, against 0.21 and 0.15 m with "point"), so it stays an option.
     resampler : str
         Name of a resampler of :mod:`pfslam.filters.resampling` ("systematic").
     best : {"weight", "cumulative"}
@@ -204,7 +206,7 @@ class GridSLAMParams:
     proposal: str = "improved"
     proposal_rule: str = "cubature"
     normals: bool = False
-    proposal_cov: str = "line"
+    proposal_cov: str = "point"
     resampler: str = "systematic"
     best: str = "cumulative"
     refine_between: bool = True
