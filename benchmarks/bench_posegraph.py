@@ -105,6 +105,31 @@ def run_graphs(data: str | None, methods: list[str], max_iterations: int) -> lis
     return rows
 
 
+def run() -> dict[str, Any]:
+    """``make bench`` entry (``benchmarks/run_all.py``): Gauss-Newton on M3500 and the SE-Sync Intel
+    graph from the odometry chain (final chi^2, iterations, thread CPU seconds); empty when the data
+    root is missing."""
+    from pfslam.datasets import registry
+    from pfslam.datasets.g2o import read_g2o
+    from pfslam.slam.graph import optimize
+
+    root = registry.data_root(None)
+    out: dict[str, Any] = {}
+    for key, rel in (("m3500", "posegraphs/other/M3500.toro"), ("intel", "posegraphs/se-sync/intel.g2o.gz")):
+        path = None if root is None else root / rel
+        if path is None or not path.exists():
+            out[f"{key}_missing"] = True
+            continue
+        g0 = read_g2o(path).odometry_initial_guess()
+        optimize(g0, method="gn", max_iterations=2)  # warm-up (numba compile / caches)
+        r = optimize(g0, method="gn", max_iterations=100)
+        out[f"{key}_chi2"] = round(float(r.chi2), 4)
+        out[f"{key}_iterations"] = int(r.iterations)
+        out[f"{key}_wall_s"] = round(float(r.seconds), 3)
+        out[f"{key}_cpu_s"] = round(float(r.cpu_seconds), 3)
+    return out
+
+
 def _load_scans(dataset: str, data: str | None):
     from pfslam.datasets import open_laser_log
     from pfslam.types import LaserScan
