@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from pfslam.cli.common import parse_assignments
+
 GRAPHS = [
     "other/M3500.toro",
     "other/M3500b.g2o",
@@ -293,21 +295,6 @@ def run_pictures(data: str | None, out_dir: Path) -> dict[str, Any]:
     return made
 
 
-def _parse_set(items: list[str]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for it in items:
-        k, v = it.split("=", 1)
-        val: Any = v
-        for conv in (int, float):
-            try:
-                val = conv(v)
-                break
-            except ValueError:
-                pass
-        out[k] = val
-    return out
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -335,7 +322,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.cmd == "graphs":
         res: Any = {"graphs": run_graphs(a.data, a.methods, a.max_iterations)}
     else:
-        res = run_refine(a.dataset, a.init, a.data, _parse_set(a.set), a.tum, a.plot)
+        res = run_refine(a.dataset, a.init, a.data, parse_assignments(a.set), a.tum, a.plot)
     res_meta = {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0, "argv": sys.argv}
     if a.out:
         a.out.parent.mkdir(parents=True, exist_ok=True)

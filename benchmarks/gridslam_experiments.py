@@ -34,18 +34,7 @@ from typing import Any
 
 import numpy as np
 
-
-def _parse_value(text: str) -> Any:
-    for conv in (int, float):
-        try:
-            return conv(text)
-        except ValueError:
-            pass
-    if text in ("True", "False"):
-        return text == "True"
-    if text == "None":
-        return None
-    return text
+from pfslam.cli.common import parse_value
 
 
 def save_map_picture(slam, poses, path: Path, title: str, max_px: int = 900) -> None:
@@ -213,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
         if "=" not in item:
             ap.error(f"--set: expected NAME=VALUE, got {item!r}")
         k, v = item.split("=", 1)
-        overrides[k] = _parse_value(v)
+        overrides[k] = parse_value(v)
     runs = []
     for seed in a.seeds:
         args = (a.dataset, seed, a.particles, overrides, a.data, a.sim_seed, a.max_scans, a.backend,

@@ -24,6 +24,35 @@ def add_common(p, *, out: bool = True, seed: bool = True) -> None:
     )
 
 
+def parse_value(text: str) -> Any:
+    """``"3"`` -> 3, ``"0.5"`` -> 0.5, ``"true"``/``"false"`` -> bool, ``"none"`` -> None, else the text."""
+    for conv in (int, float):
+        try:
+            return conv(text)
+        except ValueError:
+            pass
+    low = text.lower()
+    if low in ("true", "false"):
+        return low == "true"
+    if low == "none":
+        return None
+    return text
+
+
+def parse_assignments(
+    items: list[str], *, option: str = "--set", error: type[Exception] = ValueError
+) -> dict[str, Any]:
+    """``["a=1", "b=x"]`` -> ``{"a": 1, "b": "x"}`` (values through :func:`parse_value`); an item
+    without ``=`` raises ``error`` naming ``option``."""
+    out: dict[str, Any] = {}
+    for item in items:
+        if "=" not in item:
+            raise error(f"{option}: expected NAME=VALUE, found {item!r}")
+        k, v = item.split("=", 1)
+        out[k] = parse_value(v)
+    return out
+
+
 def prepare_out(path: Path) -> Path:
     path = Path(path)
     path.mkdir(parents=True, exist_ok=True)

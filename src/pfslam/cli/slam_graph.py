@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from .common import add_common, prepare_out, write_summary
+from .common import add_common, parse_assignments, prepare_out, write_summary
 from .main import InputError
 
 
@@ -60,23 +60,6 @@ def register(algos) -> None:
     r.add_argument("--init", type=Path, default=None, help="TUM trajectory to refine (default: raw odometry)")
     r.add_argument("--set", nargs="*", default=[], metavar="NAME=VALUE", help="RefineParams fields")
     r.set_defaults(func=run_refine)
-
-
-def _parse_set(items: list[str]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for item in items:
-        if "=" not in item:
-            raise InputError(f"--set: expected NAME=VALUE, found {item!r}")
-        k, v = item.split("=", 1)
-        val: Any = v
-        for conv in (int, float):
-            try:
-                val = conv(v)
-                break
-            except ValueError:
-                pass
-        out[k] = val
-    return out
 
 
 def _plot(path: Path, before, after, landmarks=None, loops=None, title: str = "") -> None:
@@ -213,7 +196,7 @@ def run_refine(args) -> int:
     from pfslam.types import LaserScan
 
     try:
-        params = replace(RefineParams(), **_parse_set(args.set))
+        params = replace(RefineParams(), **parse_assignments(args.set, error=InputError))
     except (ValueError, TypeError) as exc:
         raise InputError(str(exc)) from exc
     try:

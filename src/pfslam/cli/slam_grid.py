@@ -34,7 +34,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from .common import add_common, prepare_out, progress, write_summary
+from .common import add_common, parse_assignments, prepare_out, progress, write_summary
 from .main import InputError
 
 
@@ -87,27 +87,6 @@ def register(algos) -> None:
         help="other GridSLAMParams fields, e.g. --set ogain=3 maxUrange=20",
     )
     p.set_defaults(func=run)
-
-
-def _parse_set(items: list[str]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for item in items:
-        if "=" not in item:
-            raise InputError(f"--set: expected NAME=VALUE, found {item!r}")
-        k, v = item.split("=", 1)
-        val: Any = v
-        for conv in (int, float):
-            try:
-                val = conv(v)
-                break
-            except ValueError:
-                pass
-        if v in ("True", "False", "true", "false"):
-            val = v.lower() == "true"
-        elif v in ("None", "none"):
-            val = None
-        out[k] = val
-    return out
 
 
 def map_grid(prob, origin, resolution: float, occ_thresh: float):
@@ -227,7 +206,7 @@ def run(args) -> int:
         raise InputError(f"--particles: expected a number >= 1, found {args.particles}")
     if args.max_scans is not None and args.max_scans < 1:
         raise InputError(f"--max-scans: expected a number >= 1, found {args.max_scans}")
-    overrides = _parse_set(args.set)
+    overrides = parse_assignments(args.set, error=InputError)
     overrides.update(particles=args.particles, proposal=args.proposal)
     if args.refine_between is not None:
         overrides["refine_between"] = bool(args.refine_between)
