@@ -119,6 +119,35 @@ def test_copy_on_write_after_resampling():
     assert st2.live_tiles == st.live_tiles + touched
 
 
+def test_copied_and_reused_tiles_match_an_unshared_map():
+    """Tiles copied on write, and freed tiles reused for new ground (they hold stale cells until
+    cleared), give bit for bit the map of one particle that saw the same scans without any sharing."""
+    rng = np.random.default_rng(3)
+    scans = [(_scan_pose_rays(rng, 120, 1.0, 6.0), pose) for pose in ([0.0, 0.0, 0.0], [0.4, 0.2, 0.3])]
+    far = (_scan_pose_rays(rng, 120, 1.0, 6.0), [40.0, -30.0, 1.0])
+    hits = np.ones(120, bool)
+    m = TileMaps(3, 0.05, radius=3)
+    (r, a), pose = scans[0]
+    m.insert([pose], r, a, hits, particles=[0])
+    m.resample(np.zeros(3, dtype=np.int64))
+    (r, a), pose = scans[1]
+    m.insert([pose], r, a, hits, particles=[1])  # copies the shared tiles it writes
+    assert m.stats().copies > 0
+    m.resample(np.array([1, 1, 1]))  # particle 0's own tiles go back to the pool, dirty
+    free_before = int(m.meta[0])
+    assert free_before > 0
+    (r, a), pose = far
+    m.insert([pose], r, a, hits, particles=[2])  # new ground: reuses freed tiles
+    assert int(m.meta[0]) < free_before
+    ref = TileMaps(1, 0.05, radius=3)
+    for (r, a), pose in [*scans, far]:
+        ref.insert([pose], r, a, hits)
+    got, o1 = m.cells_dense(2)
+    want, o2 = ref.cells_dense(0)
+    assert o1 == o2
+    np.testing.assert_array_equal(got, want)
+
+
 def test_resample_moves_reference_counts_and_frees():
     rng = np.random.default_rng(1)
     m = TileMaps(3, 0.05)

@@ -110,10 +110,26 @@ def _release(t, refs, free, meta):  # pragma: no cover - compiled
         meta[0] += 1
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def _clear_tile(t, cells):  # pragma: no cover - compiled
-    cells[t, :, :, 0:3] = 0
-    cells[t, :, :, NEAR] = NEAR_NONE_PACKED
+    """Reset tile ``t`` (zero counts and mean, no near cell): one flat loop over its cells (numba's
+    strided slice assignment runs about 5x slower)."""
+    c = cells[t].reshape(-1)
+    for i in range(0, c.shape[0], 4):
+        c[i] = 0
+        c[i + 1] = 0
+        c[i + 2] = 0
+        c[i + 3] = NEAR_NONE_PACKED
+
+
+@njit(cache=True, error_model="numpy")
+def _copy_tile(src, dst, cells):  # pragma: no cover - compiled
+    """``cells[dst] = cells[src]`` as one flat loop (vectorised; numba's sub-array assignment is about
+    5x slower)."""
+    a = cells[dst].reshape(-1)
+    b = cells[src].reshape(-1)
+    for i in range(a.shape[0]):
+        a[i] = b[i]
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -142,7 +158,7 @@ def _writable(table, p, ix, iy, tx0, ty0, bits, cells, refs, free, meta):  # pra
         table[p, ty, tx] = t
     elif refs[t] > 1:
         n = _alloc(refs, free, meta)
-        cells[n] = cells[t]
+        _copy_tile(t, n, cells)
         refs[t] -= 1
         table[p, ty, tx] = n
         meta[2] += 1
