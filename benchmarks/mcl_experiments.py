@@ -17,7 +17,11 @@ Experiments:
 * ``global`` -- ``--starts`` seeded starts at random keyframes with a uniform initial belief over the
   free space, KLD sampling up to 50,000 particles.  A start has converged at the first update from
   which every scored estimate of the next ``--hold`` (10) updates is within 0.3 m and 10 deg.
-  Targets: >= 97 % converged, median <= 15 updates.
+  Targets: >= 97 % converged, median <= 15 updates.  The filter gets ``fit_ref``, the median
+  per-beam fit at the reference poses of the even (map) keyframes (``MCL.reference_fit``): at the
+  first converged estimate the long-term fit average is reset to it, so that a belief converged on a
+  wrong place that fits worse injects random particles (``--no-fit-ref``: the plain Table 8.3
+  average, which starts from the poor fits of the uniform belief and never reacts).
 * ``kidnap`` -- ``--starts`` seeded kidnappings: track from a random keyframe for ``--warmup``
   updates, then continue the log from a keyframe >= 10 m away (odometry rebased so that it shows no
   jump, as when a robot is carried).  Recovered when the convergence criterion holds within 30
@@ -364,11 +368,20 @@ def run_global(
     score_every: int = 2,
     laser_offset=(0.0, 0.0, 0.0),
     subset: tuple[int, int] | None = None,
+    use_fit_ref: bool = True,
 ) -> dict:
     """Global localization from ``starts`` seeded starts (``subset = (a, b)``: only starts ``a .. b-1``
-    of them, exactly as in the full run, to split a run over processes)."""
+    of them, exactly as in the full run, to split a run over processes).  ``use_fit_ref``: reset the
+    long-term fit average at the first converged estimate to the median fit at the reference poses of
+    the even (map) keyframes (``MCL.fit_ref``); ``False`` gives the plain Table 8.3 average."""
     kld = KLDConfig(n_min=500, n_max=n_max, err=KLD_ERR, z=2.326)
     mcl = make_filter(grid, scans[0].max_range, kld=kld, laser_offset=laser_offset)
+    fit_ref = None
+    if use_fit_ref:
+        # expected fit at the true pose, from the scans the map was built from (even keyframes)
+        even = np.arange(0, len(scans), 2)
+        fit_ref = mcl.reference_fit([scans[k] for k in even], ref[even])
+        mcl = make_filter(grid, scans[0].max_range, kld=kld, laser_offset=laser_offset, fit_ref=fit_ref)
     rng0 = np.random.default_rng(seed)
     K = len(scans)
     starts_k = rng0.integers(0, K - max_updates, size=starts)
@@ -411,6 +424,7 @@ def run_global(
         "hold": hold,
         "max_updates": max_updates,
         "n_max": n_max,
+        "fit_ref": fit_ref,
         "converged_fraction": len(conv) / max(1, len(results)),
         "median_updates": float(np.median(conv)) if conv else None,
         "p90_updates": float(np.percentile(conv, 90)) if conv else None,
@@ -615,6 +629,11 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--plot", type=Path, default=None, help="also draw the tracking / global picture into this folder"
     )
+    ap.add_argument(
+        "--no-fit-ref",
+        action="store_true",
+        help="global: plain Table 8.3 long-term average (no reset to the reference fit; the former rule)",
+    )
     args = ap.parse_args(argv)
     subset = None if args.subset is None else tuple(int(v) for v in args.subset.split(":"))
     sites = SITES if args.site == "all" else [args.site]
@@ -647,6 +666,7 @@ def main(argv=None) -> int:
                 args.n_max,
                 args.quiet,
                 subset=subset,
+                use_fit_ref=not args.no_fit_ref,
             )
             if args.plot is not None:
                 args.plot.mkdir(parents=True, exist_ok=True)

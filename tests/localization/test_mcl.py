@@ -371,3 +371,102 @@ def test_clutter_does_not_hand_the_belief_to_a_random_place(scenario):
         assert injected > 0 and injected_off > 0
         assert final < 0.05
         assert worst < 2.5 and worst_off > 4.0
+
+
+# ------------------------------------------------------------------ fit_ref: w_slow after a global start
+
+
+def _fit_run(scenario, fits, *, fit_ref, pending=True, compact=True, seed=0):
+    """Steps with the measurement fit replaced by the synthetic sequence ``fits`` (one value per update).
+
+    The belief starts as after the uniform phase of a global start: averages ``w_slow = w_fast = 2.5``;
+    ``compact``: particles within 1 cm of the true pose (converged estimate), else uniform.
+    """
+    mcl = make(scenario, alpha_fast=0.5, alpha_slow=0.001, inject_threshold=0.3, fit_ref=fit_ref)
+    rng = np.random.default_rng(seed)
+    cur = [0.0]
+    mcl.fit = lambda pose, scan, beams=None: cur[0]
+    if compact:
+        st = mcl.init_pose(scenario.true[0], (1e-4, 1e-4, 1e-4), rng)
+    else:
+        st = mcl.init_global(rng, n=500)
+    st = MCLState(
+        particles=st.particles,
+        logw=st.logw,
+        w_slow=2.5,
+        w_fast=2.5,
+        est_pose=st.est_pose,
+        slow_pending=pending,
+    )
+    out = []
+    for k, f in enumerate(fits):
+        cur[0] = f
+        st, _ = mcl.step(st, scenario.scans[k], rng=rng)
+        out.append((st.w_slow, st.w_fast, st.p_inject, st.n_injected, st.slow_pending))
+    return out
+
+
+def _expected(fits, fit_ref, reset_at=0):
+    """Table 8.3 recurrence with ``w_slow := fit_ref`` at update ``reset_at`` (None: never)."""
+    ws = wf = 2.5
+    p = []
+    for k, f in enumerate(fits):
+        ws += 0.001 * (f - ws)
+        wf += 0.5 * (f - wf)
+        if reset_at is not None and k == reset_at:
+            ws = fit_ref
+        p.append((ws, wf, max(0.0, 1.0 - wf / (0.7 * ws))))
+    return p
+
+
+def test_fit_ref_makes_a_worse_converged_fit_inject(scenario):
+    """Converged on a place fitting 3.5 per beam with fit_ref = 7: w_slow is reset to 7 at the first
+    converged estimate and p_inject = 1 - w_fast / (0.7 * 7) (0.388, 0.337, 0.311, ...) > 0 at every
+    update (0.29 at the fifth); with the plain average (no fit_ref) w_slow stays ~2.5 and nothing is ever
+    injected."""
+    fits = [3.5] * 5
+    got = _fit_run(scenario, fits, fit_ref=7.0)
+    for (ws, wf, p, _, pend), (ews, ewf, ep) in zip(got, _expected(fits, 7.0), strict=True):
+        assert not pend
+        assert ws == pytest.approx(ews, rel=1e-12) and wf == pytest.approx(ewf, rel=1e-12)
+        assert p == pytest.approx(ep, rel=1e-12) and p > 0.25
+    assert got[0][3] > 0.25 * 500  # binomial(500, 0.388): 194 expected, > 125 at 8 sigma
+    plain = _fit_run(scenario, fits, fit_ref=None)
+    for (ws, _, p, n_inj, _), (ews, _, ep) in zip(plain, _expected(fits, None, None), strict=True):
+        assert ws == pytest.approx(ews, rel=1e-12) and p == ep == 0.0 and n_inj == 0
+
+
+def test_fit_ref_leaves_a_good_fit_alone(scenario):
+    """Converged on the true place (fit 7 per beam = fit_ref): w_fast = 4.75 after the first update
+    (p = 1 - 4.75 / 4.9 = 0.031, the tail of the uniform phase), then 5.875 >= 4.9: p = 0 from the
+    second update on, for good."""
+    fits = [7.0] * 6
+    got = _fit_run(scenario, fits, fit_ref=7.0)
+    exp = _expected(fits, 7.0)
+    assert got[0][2] == pytest.approx(exp[0][2], rel=1e-12) and 0.03 < got[0][2] < 0.032
+    n_first = got[0][3]
+    for ws, _, p, n_inj, _ in got[1:]:
+        assert ws == pytest.approx(7.0, rel=1e-12) and p == 0.0 and n_inj == n_first
+
+
+def test_fit_ref_waits_for_convergence(scenario):
+    """Uniform belief (not converged): w_slow follows the plain average and the reset stays pending,
+    so no injection thins the cloud (fit 2.5 = w_fast = w_slow: p = 0 exactly)."""
+    got = _fit_run(scenario, [2.5] * 2, fit_ref=7.0, compact=False)
+    for ws, wf, p, n_inj, pend in got:
+        assert pend and ws == pytest.approx(2.5) and wf == pytest.approx(2.5) and p == 0.0 and n_inj == 0
+
+
+def test_reference_fit_is_the_median_fit_at_the_true_poses(scenario):
+    """reference_fit = median of fit() at the given poses; poses 0.3 m off fit clearly worse (< 0.5x)."""
+    mcl = make(scenario)
+    scans, true = scenario.scans[:20], scenario.true[:20]
+    ref = mcl.reference_fit(scans, true)
+    assert ref == pytest.approx(float(np.median([mcl.fit(x, s) for s, x in zip(scans, true, strict=True)])))
+    off = true + np.array([0.3, 0.0, 0.0])
+    assert mcl.reference_fit(scans, off) < 0.5 * ref
+    assert mcl.reference_fit(scans, true, q=1.0) >= ref >= mcl.reference_fit(scans, true, q=0.0)
+    with pytest.raises(ValueError, match="poses must have shape"):
+        mcl.reference_fit(scans, true[:5])
+    with pytest.raises(ValueError, match="fit_ref"):
+        make(scenario, fit_ref=-1.0)

@@ -41,7 +41,20 @@ injection rate -- a feedback loop that throws a well-localized filter away.
   Burgard & Fox 2006, adaptive likelihood models);
 * ``extra_noise`` -- a scale mixture added to the odometry model (heavier tails: slip, odometry
   glitches);
-* ``odom_jump`` -- an odometry increment too long to be motion is discarded and replaced by diffusion.
+* ``odom_jump`` -- an odometry increment too long to be motion is discarded and replaced by diffusion;
+* ``fit_ref`` -- the long-term average after a global start.  Table 8.3 starts ``w_slow`` from the
+  first fits, which under a uniform belief are fits of random poses (on Freiburg 079 about 2.5 per beam
+  against about 7 at the true pose); with ``alpha_slow = 0.001`` it stays near them, so a filter that
+  settles on a wrong place fitting half as well as the true one never injects.  The fits of the
+  filter itself cannot tell: a wrong pose fits its own scans consistently.  A reference from outside
+  the run is needed: the expected per-beam fit at the true pose, estimated once per map from scans at
+  known poses (:meth:`MCL.reference_fit`, e.g. the scans the map was built from).  After
+  :meth:`MCL.init_global`, ``w_slow`` follows Table 8.3 until the estimate first converges and is then
+  reset to ``fit_ref`` (no injection while the belief is still spread over the map, where it would only
+  thin the cloud); from there on the usual averaging goes on.  A converged estimate whose fit falls
+  below ``(1 - inject_threshold) fit_ref`` injects random particles.  Position tracking
+  (:meth:`MCL.init_pose`) starts ``w_slow`` from the fit at the given pose, which is the fit at the
+  true pose, and is unchanged.
 
 Optionally (``likelihood_power < 1``) the scan likelihood is tempered, ``l_i -> beta l_i``, the usual
 remedy for beams that are not independent.
@@ -55,7 +68,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -113,6 +126,9 @@ class MCLState:
     provisional : ndarray of bool, shape (N,), or None
         Particles descending from injected random poses that have not yet been confirmed (see
         ``inject_confirm``); ``None``: none.
+    slow_pending : bool
+        ``w_slow`` is still to be reset to the filter's ``fit_ref`` at the first converged estimate
+        (set by :meth:`MCL.init_global` when ``fit_ref`` is given).
     """
 
     particles: Array
@@ -133,6 +149,7 @@ class MCLState:
     n_empty_scans: int = 0
     since_resample: int = 0
     provisional: NDArray[np.bool_] | None = None
+    slow_pending: bool = False
 
     def __post_init__(self) -> None:
         p = self.particles
@@ -300,6 +317,11 @@ class MCL:
         (as well as the filter normally does); then they all compete freely.
         A scan that fits badly everywhere cannot move the belief to a random place that fits it merely
         less badly; a kidnapping, where a random particle near the true pose fits well, can.
+    fit_ref : float or None
+        Expected per-beam fit (:meth:`fit`) at the true pose (see :meth:`reference_fit`).  Given, a
+        global start (:meth:`init_global`) resets ``w_slow`` to it when the estimate first converges,
+        so that a filter converged on a wrong place that fits worse injects random particles (module
+        notes).  ``None``: ``w_slow`` is the plain Table 8.3 average from the first fits.
     inject_region : optional
         Where random particles go (see :func:`uniform_free_poses`); default all free space.
     extra_noise : sequence of (fraction, sigma_xy, sigma_theta), optional
@@ -346,6 +368,7 @@ class MCL:
         kidnap_prior: float | None = None,
         inject_confirm: bool = True,
         inject_region=None,
+        fit_ref: float | None = None,
         extra_noise: Iterable[tuple[float, float, float]] | None = None,
         odom_jump: float | None = 3.0,
         jump_noise: tuple[float, float] = (0.5, 0.5),
@@ -427,6 +450,9 @@ class MCL:
         self.kidnap_prior = None if kidnap_prior is None else float(kidnap_prior)
         self.inject_confirm = bool(inject_confirm)
         self.inject_region = inject_region
+        if fit_ref is not None and not (math.isfinite(fit_ref) and fit_ref > 0):
+            raise ValueError(f"MCL: fit_ref must be a finite positive number or None, got {fit_ref}")
+        self.fit_ref = None if fit_ref is None else float(fit_ref)
         self._inject_cells = (
             self.view.free_cells
             if inject_region is None
@@ -563,6 +589,7 @@ class MCL:
             logw=np.full(n, -math.log(n)),
             est_pose=p[0].copy(),
             est_cov=np.diag([1e6, 1e6, math.pi**2 / 3]),
+            slow_pending=self.fit_ref is not None and self.alpha_fast > 0,
         )
 
     def init_pose(
@@ -705,6 +732,10 @@ class MCL:
         timings["weighting"] = t2 - t1
         # ---- estimate
         est, _ = dominant_cluster(particles, logw, **self.cluster_kw)
+        slow_pending = state.slow_pending
+        if slow_pending and est.converged and self.fit_ref is not None:
+            w_slow = self.fit_ref  # first converged estimate after a global start (module notes)
+            slow_pending = False
         t3 = time.perf_counter()
         timings["estimate"] = t3 - t2
         # ---- resampling (with random particles, KLD)
@@ -763,6 +794,7 @@ class MCL:
             n_empty_scans=n_empty,
             since_resample=since,
             provisional=prov if prov is not None and prov.any() else None,
+            slow_pending=slow_pending,
         )
         est = replace(
             est,
@@ -791,6 +823,36 @@ class MCL:
             return 0.0
         lp = self.weigher.per_beam(self._pose3(pose, "fit: pose"), self._offset(scan), r, a, zmax)
         return float(np.mean(np.exp(np.minimum(lp, 700.0))))
+
+    def reference_fit(self, scans: Sequence[LaserScan], poses: ArrayLike, *, q: float = 0.5) -> float:
+        """Expected per-beam fit at the true pose, for ``fit_ref``: a quantile of :meth:`fit` over scans.
+
+        Parameters
+        ----------
+        scans : sequence of LaserScan, length K
+        poses : array_like, shape (K, 3)
+            Known (reference) poses of the scans in the map frame, e.g. those the map was built from.
+        q : float
+            Quantile in ``[0, 1]`` (default the median, robust to scans blocked by people).
+
+        Returns
+        -------
+        float
+            The ``q``-quantile of the fits of the scans with usable beams.
+        """
+        p = np.asarray(poses, dtype=np.float64)
+        if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] != len(scans):
+            raise ValueError(f"reference_fit: poses must have shape ({len(scans)}, 3), got {p.shape}")
+        if not 0 <= q <= 1:
+            raise ValueError(f"reference_fit: q must be in [0, 1], got {q}")
+        fits = []
+        for s, x in zip(scans, p, strict=True):
+            beams = self.select_beams(s)
+            if beams[0].shape[0]:
+                fits.append(self.fit(x, s, beams=beams))
+        if not fits:
+            raise ValueError("reference_fit: no scan with usable beams")
+        return float(np.quantile(fits, q))
 
     def _resample(
         self, particles: Array, w: Array, p_inject: float, rng: np.random.Generator
