@@ -19,29 +19,13 @@ def plot_world_scans_map(result, grid, path, *, n_scans: int = 6, title: str | N
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from pfslam.geometry import compose, transform_points
 
     fig = Figure(figsize=(13, 5.6), dpi=100)
     FigureCanvasAgg(fig)
     ax0, ax1 = fig.subplots(1, 2)
     w = result.world
-    for x1, y1, x2, y2 in w.walls:
-        ax0.plot([x1, x2], [y1, y2], color="k", lw=1.0)
     tp = result.true_poses
-    ax0.plot(tp[:, 0], tp[:, 1], color="tab:blue", lw=0.8, label="true path")
-    idx = np.linspace(0, len(result.scans) - 1, n_scans).astype(int)
-    colors = ["tab:red", "tab:orange", "tab:green", "tab:purple", "tab:brown", "tab:pink", "tab:olive"]
-    for c, k in zip(colors * 4, idx):
-        s = result.scans[k]
-        ok = s.ranges < s.max_range
-        lp = compose(tp[k], s.laser_offset)
-        pts = transform_points(
-            lp, np.stack([s.ranges[ok] * np.cos(s.angles[ok]), s.ranges[ok] * np.sin(s.angles[ok])], -1)
-        )
-        ax0.scatter(pts[:, 0], pts[:, 1], s=1.5, color=c)
-        ax0.plot(*tp[k, :2], "o", color=c, ms=4)
-    if result.people is not None and result.people.size:
-        ax0.scatter(result.people[0, :, 0], result.people[0, :, 1], s=20, color="m", label="people (t=0)")
+    _draw_world(ax0, result, n_scans)
     bx0, by0, bx1, by1 = np.asarray(w.bounds, dtype=float).ravel()[:4]
     ax0.set_xlim(bx0 - 1, bx1 + 1)
     ax0.set_ylim(by0 - 1, by1 + 1)
@@ -64,6 +48,29 @@ def plot_world_scans_map(result, grid, path, *, n_scans: int = 6, title: str | N
     path = Path(path)
     fig.savefig(path)
     return path
+
+
+def _draw_world(ax, result, n_scans: int) -> None:
+    """Walls, the true path, ``n_scans`` evenly spaced lidar scans and the people at t = 0."""
+    from pfslam.geometry import compose, transform_points
+
+    for x1, y1, x2, y2 in result.world.walls:
+        ax.plot([x1, x2], [y1, y2], color="k", lw=1.0)
+    tp = result.true_poses
+    ax.plot(tp[:, 0], tp[:, 1], color="tab:blue", lw=0.8, label="true path")
+    idx = np.linspace(0, len(result.scans) - 1, n_scans).astype(int)
+    colors = ["tab:red", "tab:orange", "tab:green", "tab:purple", "tab:brown", "tab:pink", "tab:olive"]
+    for c, k in zip(colors * 4, idx):
+        s = result.scans[k]
+        ok = s.ranges < s.max_range
+        lp = compose(tp[k], s.laser_offset)
+        pts = transform_points(
+            lp, np.stack([s.ranges[ok] * np.cos(s.angles[ok]), s.ranges[ok] * np.sin(s.angles[ok])], -1)
+        )
+        ax.scatter(pts[:, 0], pts[:, 1], s=1.5, color=c)
+        ax.plot(*tp[k, :2], "o", color=c, ms=4)
+    if result.people is not None and result.people.size:
+        ax.scatter(result.people[0, :, 0], result.people[0, :, 1], s=20, color="m", label="people (t=0)")
 
 
 def _draw_grid(ax, grid, bounds) -> None:
@@ -125,7 +132,6 @@ def plot_demo(
     from matplotlib.figure import Figure
 
     from pfslam.eval import ate
-    from pfslam.geometry import compose, transform_points
 
     have_slam = slam_t is not None and slam_poses is not None
     if have_slam:
@@ -145,22 +151,7 @@ def plot_demo(
     op = result.odom_poses
 
     # (a) world, path, scans, people
-    for x1, y1, x2, y2 in w.walls:
-        ax0.plot([x1, x2], [y1, y2], color="k", lw=1.0)
-    ax0.plot(tp[:, 0], tp[:, 1], color="tab:blue", lw=0.8, label="true path")
-    idx = np.linspace(0, len(result.scans) - 1, n_scans).astype(int)
-    colors = ["tab:red", "tab:orange", "tab:green", "tab:purple", "tab:brown", "tab:pink", "tab:olive"]
-    for c, k in zip(colors * 4, idx):
-        s = result.scans[k]
-        ok = s.ranges < s.max_range
-        lp = compose(tp[k], s.laser_offset)
-        pts = transform_points(
-            lp, np.stack([s.ranges[ok] * np.cos(s.angles[ok]), s.ranges[ok] * np.sin(s.angles[ok])], -1)
-        )
-        ax0.scatter(pts[:, 0], pts[:, 1], s=1.5, color=c)
-        ax0.plot(*tp[k, :2], "o", color=c, ms=4)
-    if result.people is not None and result.people.size:
-        ax0.scatter(result.people[0, :, 0], result.people[0, :, 1], s=20, color="m", label="people (t=0)")
+    _draw_world(ax0, result, n_scans)
     ax0.set_xlim(bounds[0] - 1, bounds[2] + 1)
     ax0.set_ylim(bounds[1] - 1, bounds[3] + 1)
     ax0.set_aspect("equal")
