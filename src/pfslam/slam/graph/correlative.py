@@ -173,8 +173,7 @@ def _splat(fine, q, reach, s):  # pragma: no cover - compiled
 
 @njit(cache=True)
 def _bnb(fine, coarse, step, ix, iy, tx_lo, tx_hi, ty_lo, ty_hi, uniq_cells, uniq_angles):  # pragma: no cover
-    A, N = ix.shape
-    H, W = fine.shape
+    A = ix.shape[0]
     ncx = (tx_hi - tx_lo) // step + 1
     ncy = (ty_hi - ty_lo) // step + 1
     nc = A * ncx * ncy
@@ -184,12 +183,7 @@ def _bnb(fine, coarse, step, ix, iy, tx_lo, tx_hi, ty_lo, ty_hi, uniq_cells, uni
             tx = tx_lo + cx * step
             for cy in range(ncy):
                 ty = ty_lo + cy * step
-                s = 0.0
-                for n in range(N):
-                    x = ix[a, n] + tx
-                    y = iy[a, n] + ty
-                    if 0 <= x < W and 0 <= y < H:
-                        s += coarse[y, x]
+                s = _score(coarse, ix, iy, a, tx, ty)
                 cs[(a * ncx + cx) * ncy + cy] = s
     order = np.argsort(-cs)
     best = -1.0
@@ -204,12 +198,7 @@ def _bnb(fine, coarse, step, ix, iy, tx_lo, tx_hi, ty_lo, ty_hi, uniq_cells, uni
         ty0 = ty_lo + (r % ncy) * step
         for tx in range(tx0, min(tx0 + step, tx_hi + 1)):
             for ty in range(ty0, min(ty0 + step, ty_hi + 1)):
-                s = 0.0
-                for n in range(N):
-                    x = ix[a, n] + tx
-                    y = iy[a, n] + ty
-                    if 0 <= x < W and 0 <= y < H:
-                        s += fine[y, x]
+                s = _score(fine, ix, iy, a, tx, ty)
                 evaluated += 1
                 if s > best:
                     best = s
@@ -236,12 +225,7 @@ def _bnb(fine, coarse, step, ix, iy, tx_lo, tx_hi, ty_lo, ty_hi, uniq_cells, uni
             for ty in range(ty0, min(ty0 + step, ty_hi + 1)):
                 if not far_a and (tx - bx) ** 2 + (ty - by) ** 2 <= uniq_cells * uniq_cells:
                     continue
-                s = 0.0
-                for n in range(N):
-                    x = ix[a, n] + tx
-                    y = iy[a, n] + ty
-                    if 0 <= x < W and 0 <= y < H:
-                        s += fine[y, x]
+                s = _score(fine, ix, iy, a, tx, ty)
                 evaluated += 1
                 if s > second:
                     second = s
