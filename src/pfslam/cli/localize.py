@@ -223,13 +223,6 @@ def _animate(grid, frames, path: Path) -> int:
 
 
 def run(args) -> int:
-    import os
-
-    # one core (docs/design.md): the tiny triangular solves of the kernel sums must not wake BLAS
-    # threads, which costs tens of milliseconds per call on a loaded machine.  Effective only before
-    # the BLAS libraries are loaded (the CLI imports the library lazily); a user's setting wins.
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
     import numpy as np
 
     from pfslam.datasets.errors import DataFormatError
