@@ -11,7 +11,9 @@ transition, so that both mixture sums are computed:
   full check costs ~``2e10`` terms; ``full_check=True`` does it), and the normalization's error
   is bounded by the largest per-particle error the fast method guarantees.
 
-Also an exact 3-D Gaussian sum (``N = M = 10,000``) and the fast 3-D one at ``N = 100,000``.
+The fast step is timed and checked twice: in 1-D and in 3-D (a pose-sized state, correlated
+process noise).  Also an exact 3-D Gaussian sum (``N = M = 10,000``) and the fast 3-D one at
+``N = 100,000``.
 Best of ``repeats`` after a warm-up; wall-clock and thread CPU time (one core).
 
 Run ``python benchmarks/bench_marginal.py`` to print the results.
@@ -41,6 +43,13 @@ def _model() -> _Inflated:
     return _Inflated([[0.9]], [[1.0]], [[1.0]], [[0.5]], [0.0], [[2.0]])
 
 
+def _model3() -> _Inflated:
+    """3-D (a pose-sized state): correlated process noise, two of the three coordinates observed."""
+    Q = np.array([[1.0, 0.3, 0.0], [0.3, 0.7, 0.1], [0.0, 0.1, 0.5]])
+    H = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    return _Inflated(0.9 * np.eye(3), Q, H, 0.5 * np.eye(3), np.zeros(3), 2.0 * np.eye(3))
+
+
 def _best_of(fn, repeats: int) -> tuple[float, float, object]:
     wall = cpu = np.inf
     out = None
@@ -52,9 +61,51 @@ def _best_of(fn, repeats: int) -> tuple[float, float, object]:
     return wall, cpu, out
 
 
-def _state(n: int, seed: int) -> ParticleState:
+def _state(n: int, seed: int, dim: int = 1) -> ParticleState:
     rng = np.random.default_rng(seed)
-    return ParticleState.initial(rng.normal(size=(n, 1)) * 1.5, rng.normal(size=n) * 0.3)
+    return ParticleState.initial(rng.normal(size=(n, dim)) * 1.5, rng.normal(size=n) * 0.3)
+
+
+def _fast_step(model, y, dim, n_fast, seed, repeats, n_check, full_check, rtol, tag) -> dict:
+    """Time a fast MPF step with ``n_fast`` particles; check its weights against exact sums."""
+    out: dict = {}
+    pff = MarginalParticleFilter(model, method="fast", rtol=rtol)
+    st = _state(n_fast, seed + 1, dim)
+    pff.step(_state(100, 1, dim), None, y, np.random.default_rng(0))
+    wall, cpu, fast = _best_of(lambda: pff.step(st, None, y, np.random.default_rng(seed)), repeats)
+    out[f"fast_step{tag}_s"] = round(wall, 4)
+    out[f"fast_step{tag}_cpu_s"] = round(cpu, 4)
+    out[f"fast{tag}_target_s"] = 1.0
+
+    # exact weights of the same particles (same seed -> same components and particles)
+    s = pff.draw(st, None, y, np.random.default_rng(seed))
+    np.testing.assert_array_equal(s.particles, fast.particles)
+    lg = model.log_likelihood(s.particles, y)
+    rng = np.random.default_rng(seed + 2)
+    sub = np.arange(n_fast) if full_check else np.sort(rng.choice(n_fast, size=n_check, replace=False))
+    t0 = time.perf_counter()
+    lp = s.transition.log_sum(s.particles[sub], s.prev_logw, method="exact")
+    lq = s.proposal.log_sum(s.particles[sub], s.log_lam, method="exact")
+    out[f"exact_check{tag}_s"] = round(time.perf_counter() - t0, 2)
+    lp_f = s.transition.log_sum(s.particles, s.prev_logw, method="fast", rtol=rtol)
+    lq_f = s.proposal.log_sum(s.particles, s.log_lam, method="fast", rtol=rtol)
+    # unnormalized log-weights on the subset: fast vs exact
+    du = (lp_f[sub] - lq_f[sub]) - (lp - lq)
+    out[f"checked_particles{tag}"] = int(sub.size)
+    out[f"max_rel_err_unnormalized{tag}"] = float(np.abs(np.expm1(du)).max())
+    if full_check:
+        lw_exact, _ = marginal_log_weights(lg, lp, lq)
+        rel = float(np.abs(np.expm1(fast.logw - lw_exact)).max())
+    else:
+        # normalized weights: w_hat_i / w_i = exp(du_i) * (sum w / sum w_hat); the ratio of sums
+        # lies between the extreme per-particle ratios, which the fast method bounds by
+        # exp(+-2 (-log(1 - rtol))) for every particle
+        e_all = 2.0 * -np.log1p(-rtol)
+        rel = float(np.abs(np.expm1(np.abs(du).max() + e_all)).max())
+    out[f"max_rel_weight_err{tag}"] = rel
+    out[f"weight_err{tag}_target"] = 1e-3
+    out[f"fast{tag}_ok"] = bool(cpu <= 1.0 and rel <= 1e-3)
+    return out
 
 
 def run(
@@ -81,44 +132,9 @@ def run(
     out["exact_target_s"] = 0.5
     out["exact_ok"] = bool(cpu <= 0.5)
 
-    # fast step, N = 10^5
-    pff = MarginalParticleFilter(model, method="fast", rtol=rtol)
-    st = _state(n_fast, seed + 1)
-    pff.step(_state(100, 1), None, y, np.random.default_rng(0))
-    wall, cpu, fast = _best_of(lambda: pff.step(st, None, y, np.random.default_rng(seed)), repeats)
-    out["fast_step_s"] = round(wall, 4)
-    out["fast_step_cpu_s"] = round(cpu, 4)
-    out["fast_target_s"] = 1.0
-
-    # exact weights of the same particles (same seed -> same components and particles)
-    s = pff.draw(st, None, y, np.random.default_rng(seed))
-    np.testing.assert_array_equal(s.particles, fast.particles)
-    lg = model.log_likelihood(s.particles, y)
-    rng = np.random.default_rng(seed + 2)
-    sub = np.arange(n_fast) if full_check else np.sort(rng.choice(n_fast, size=n_check, replace=False))
-    t0 = time.perf_counter()
-    lp = s.transition.log_sum(s.particles[sub], s.prev_logw, method="exact")
-    lq = s.proposal.log_sum(s.particles[sub], s.log_lam, method="exact")
-    out["exact_check_s"] = round(time.perf_counter() - t0, 2)
-    lp_f = s.transition.log_sum(s.particles, s.prev_logw, method="fast", rtol=rtol)
-    lq_f = s.proposal.log_sum(s.particles, s.log_lam, method="fast", rtol=rtol)
-    # unnormalized log-weights on the subset: fast vs exact
-    du = (lp_f[sub] - lq_f[sub]) - (lp - lq)
-    out["checked_particles"] = int(sub.size)
-    out["max_rel_err_unnormalized"] = float(np.abs(np.expm1(du)).max())
-    if full_check:
-        lw_exact, _ = marginal_log_weights(lg, lp, lq)
-        rel = float(np.abs(np.expm1(fast.logw - lw_exact)).max())
-    else:
-        # normalized weights: w_hat_i / w_i = exp(du_i) * (sum w / sum w_hat); the ratio of sums
-        # lies between the extreme per-particle ratios, which the fast method bounds by
-        # exp(+-2 (-log(1 - rtol))) for every particle
-        e_all = 2.0 * -np.log1p(-rtol)
-        rel = float(np.abs(np.expm1(np.abs(du).max() + e_all)).max())
-    out["max_rel_weight_err"] = rel
-    out["weight_err_target"] = 1e-3
-    out["fast_ok"] = bool(cpu <= 1.0 and rel <= 1e-3)
-
+    # fast step, N = 10^5: 1-D, and 3-D (a pose-sized state)
+    for tag, mdl, yy, dim in (("", model, y, 1), ("_3d", _model3(), np.array([1.3, -0.4, 0.2]), 3)):
+        out.update(_fast_step(mdl, yy, dim, n_fast, seed, repeats, n_check, full_check, rtol, tag))
     # 3-D Gaussian sums
     r3 = np.random.default_rng(seed + 3)
     X = r3.normal(size=(n_exact, 3)) * 1.5

@@ -195,7 +195,7 @@ def test_gaussian_kernel_object():
 
 
 @pytest.mark.parametrize("d", [1, 2, 3])
-@pytest.mark.parametrize("order", [6, 8])
+@pytest.mark.parametrize("order", [6, 8, 10])
 def test_fast_sum_within_a_priori_bound(d, order):
     rng = np.random.default_rng(10 + d)
     m, n = 400, 300
@@ -211,6 +211,34 @@ def test_fast_sum_within_a_priori_bound(d, order):
     # the bound is not vacuous: at the loose setting the true error is within 1e4 of it
     s, info = fast_gauss_sum(u, v, w, bound=1e-3, order=order)
     assert np.abs(s - exact).max() / w.sum() > info.bound * 1e-4
+
+
+def test_conv3_equals_scipy_separable_convolution():
+    import scipy.ndimage
+
+    from pfslam.filters.kernels_n2 import _conv3
+
+    rng = np.random.default_rng(4)
+    # a grid thinner than the kernel along one axis (taps past both edges) and one wider
+    for shape, m in (((9, 23, 5), 7), ((30, 12, 41), 4)):
+        g = rng.random(shape)
+        taps = np.exp(-0.5 * (0.4 * np.arange(-m, m + 1)) ** 2)
+        ref = g
+        for k in range(3):
+            ref = scipy.ndimage.convolve1d(ref, taps, axis=k, mode="constant", cval=0.0)
+        np.testing.assert_allclose(_conv3(g, taps), ref, rtol=1e-12, atol=1e-12)
+
+
+def test_fast_sum_does_not_depend_on_point_order():
+    # sources and targets are visited in grid order inside; the result is in the caller's order
+    rng = np.random.default_rng(8)
+    v = rng.normal(size=(500, 3)) * 1.2
+    u = rng.normal(size=(400, 3)) * 1.2
+    w = rng.random(500)
+    s, _ = fast_gauss_sum(u, v, w, bound=1e-6)
+    pu, pv = rng.permutation(400), rng.permutation(500)
+    s2, _ = fast_gauss_sum(u[pu], v[pv], w[pv], bound=1e-6)
+    np.testing.assert_allclose(s2, s[pu], rtol=1e-12)
 
 
 def test_fast_bound_formula_monotone():

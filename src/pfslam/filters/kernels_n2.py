@@ -94,6 +94,7 @@ __all__ = [
     "ScalarGaussianKernel",
     "callable_log_kernel_sum",
     "fast_gauss_error_bound",
+    "default_fast_order",
     "fast_gauss_sum",
     "gaussian_log_kernel_sum",
     "log_kernel_matrix_sum",
@@ -406,7 +407,7 @@ def gaussian_log_kernel_sum(
     *,
     method: str = "exact",
     rtol: float = 1e-4,
-    order: int = 8,
+    order: int | None = None,
     block: int = 2048,
 ) -> Array:
     """``log sum_j exp(log_w_j) N(x_i; m_j, Sigma)`` for every target, exact or fast.
@@ -425,8 +426,10 @@ def gaussian_log_kernel_sum(
         relative error at most ``rtol`` on every target (:func:`fast_gauss_sum`, ``d <= 4``).
     rtol : float
         Relative error bound of the fast method (ignored for ``"exact"``).
-    order : int
-        Interpolation order of the fast method (even, 4..16).
+    order : int, optional
+        Interpolation order of the fast method (even, 4..16); default by dimension
+        (:func:`default_fast_order`: 8 in 1-2 dimensions, 10 in 3-4, where the coarser grid of
+        the higher order costs less than its larger stencil).
     block : int
         Number of sources per cache block of the exact method.
 
@@ -494,6 +497,17 @@ def _interp_constants(p: int) -> tuple[float, float]:
     omega = np.abs(np.prod(t[:, None] - o[None, :], axis=1)).max()
     lam = np.abs(_lagrange_basis(t, p)).sum(axis=1).max()
     return float(omega * (1 + 1e-3)), float(lam * (1 + 1e-3))
+
+
+def default_fast_order(d: int) -> int:
+    """Default interpolation order of the fast sums in ``d`` dimensions.
+
+    Measured on ``N = M = 100,000`` Gaussian clouds at the default bound: in 3-D order 10 takes
+    0.37 s against 0.6-0.75 s for order 8 (a 3x smaller grid, a 4x cheaper convolution, a 2x
+    larger stencil).  In 1-D the grid is tiny and the stencil dominates, so order 8 is kept; 2-D
+    keeps order 8 too (not re-measured).
+    """
+    return 8 if d <= 2 else 10
 
 
 def _check_order(order: Any, name: str) -> int:
@@ -744,6 +758,79 @@ def _gather3(U, lo, h, p, shape, grid3, out):  # pragma: no cover - compiled
         out[i] = s
 
 
+@njit(cache=True, fastmath=_FM)
+def _conv3(g, taps):  # pragma: no cover - compiled
+    """Separable convolution of a 3-D grid with symmetric ``taps`` (length ``2 m + 1``), zero outside.
+
+    Each pass keeps the innermost loop on the contiguous axis (vectorized) and uses the symmetry
+    ``taps[m + t] == taps[m - t]``; the pass over axis 0 runs one ``(S0, S2)`` slab at a time, so its
+    working set stays in cache.  Same sums as three ``scipy.ndimage.convolve1d`` passes with
+    ``mode="constant"`` (round-off aside).
+    """
+    S0, S1, S2 = g.shape
+    m = (taps.shape[0] - 1) // 2
+    c0 = taps[m]
+    # axis 2 (contiguous)
+    a = np.empty_like(g)
+    for i in range(S0):
+        for j in range(S1):
+            row = g[i, j]
+            out = a[i, j]
+            for k in range(S2):
+                out[k] = c0 * row[k]
+            for t in range(1, min(m, S2 - 1) + 1):
+                ct = taps[m + t]
+                for k in range(S2 - t):
+                    out[k] += ct * row[k + t]
+                for k in range(t, S2):
+                    out[k] += ct * row[k - t]
+    # axis 1
+    b = np.empty_like(g)
+    for i in range(S0):
+        for j in range(S1):
+            out = b[i, j]
+            src = a[i, j]
+            for k in range(S2):
+                out[k] = c0 * src[k]
+            for t in range(1, m + 1):
+                ct = taps[m + t]
+                if j - t >= 0:
+                    lo_row = a[i, j - t]
+                    for k in range(S2):
+                        out[k] += ct * lo_row[k]
+                if j + t < S1:
+                    hi_row = a[i, j + t]
+                    for k in range(S2):
+                        out[k] += ct * hi_row[k]
+    # axis 0, one j-slab at a time
+    for j in range(S1):
+        for i in range(S0):
+            out = a[i, j]
+            src = b[i, j]
+            for k in range(S2):
+                out[k] = c0 * src[k]
+            for t in range(1, m + 1):
+                ct = taps[m + t]
+                if i - t >= 0:
+                    lo_row = b[i - t, j]
+                    for k in range(S2):
+                        out[k] += ct * lo_row[k]
+                if i + t < S0:
+                    hi_row = b[i + t, j]
+                    for k in range(S2):
+                        out[k] += ct * hi_row[k]
+    return a
+
+
+def _cell_order(P: Array, lo: Array, h: float, shape: tuple[int, ...]) -> Array:
+    """Permutation sorting points by their grid cell (row-major), for cache-friendly spreading."""
+    c = np.floor((P - lo) / h).astype(np.int64)
+    key = c[:, 0]
+    for k in range(1, P.shape[1]):
+        key = key * shape[k] + c[:, k]
+    return np.argsort(key, kind="stable")
+
+
 @dataclass(frozen=True)
 class FastSumInfo:
     """Diagnostics of one fast Gaussian sum.
@@ -790,22 +877,34 @@ def _grid_sum(U: Array, V: Array, w: Array, h: float, p: int, m_cut: int) -> tup
     if d == 1:
         inv_den = _inv_den(p)
         _spread1(Vc[:, 0].copy(), np.ascontiguousarray(w), float(lo[0]), float(h), p, shape[0], inv_den, grid)
-    elif d == 3:
-        _spread3(Vc, np.ascontiguousarray(w), lo, float(h), p, shp, grid.reshape(shape))
     else:
-        _spread(Vc, np.ascontiguousarray(w), lo, float(h), p, shp, strides, grid)
+        # sources and targets visited in grid order: their stencils then overlap in cache
+        ov = _cell_order(Vc, lo, h, shape)
+        Vc, ws = np.ascontiguousarray(Vc[ov]), np.ascontiguousarray(w[ov])
+        if d == 3:
+            _spread3(Vc, ws, lo, float(h), p, shp, grid.reshape(shape))
+        else:
+            _spread(Vc, ws, lo, float(h), p, shp, strides, grid)
     taps = np.exp(-0.5 * (h * np.arange(-m_cut, m_cut + 1)) ** 2)
     g = grid.reshape(shape)
-    for k in range(d):
-        g = scipy.ndimage.convolve1d(g, taps, axis=k, mode="constant", cval=0.0)
-    g = np.ascontiguousarray(g)
+    if d == 3:
+        g = _conv3(g, taps)
+    else:
+        for k in range(d):
+            g = scipy.ndimage.convolve1d(g, taps, axis=k, mode="constant", cval=0.0)
+        g = np.ascontiguousarray(g)
     out = np.empty(U.shape[0])
     if d == 1:
         _gather1(Uc[:, 0].copy(), float(lo[0]), float(h), p, shape[0], inv_den, g, out)
-    elif d == 3:
-        _gather3(Uc, lo, float(h), p, shp, g, out)
     else:
-        _gather(Uc, lo, float(h), p, shp, strides, g.reshape(-1), out)
+        ou = _cell_order(Uc, lo, h, shape)
+        Us = np.ascontiguousarray(Uc[ou])
+        sorted_out = np.empty(U.shape[0])
+        if d == 3:
+            _gather3(Us, lo, float(h), p, shp, g, sorted_out)
+        else:
+            _gather(Us, lo, float(h), p, shp, strides, g.reshape(-1), sorted_out)
+        out[ou] = sorted_out
     return out, shape
 
 
@@ -815,7 +914,7 @@ def fast_gauss_sum(
     weights: ArrayLike,
     *,
     bound: float = 1e-7,
-    order: int = 8,
+    order: int | None = None,
 ) -> tuple[Array, FastSumInfo]:
     """Fast ``S_i = sum_j w_j exp(-|u_i - v_j|^2 / 2)`` in whitened coordinates, with a bound.
 
@@ -829,8 +928,8 @@ def fast_gauss_sum(
         Non-negative weights ``w_j``.
     bound : float
         Requested a-priori bound ``B``: ``|S_hat_i - S_i| <= B sum_j w_j`` for every ``i``.
-    order : int
-        Interpolation order (even, 4..16).
+    order : int, optional
+        Interpolation order (even, 4..16); default :func:`default_fast_order` of ``d``.
 
     Returns
     -------
@@ -846,7 +945,7 @@ def fast_gauss_sum(
         raise ValueError(f"fast_gauss_sum: weights must be finite, >= 0, shape ({v.shape[0]},)")
     if d > 4:
         raise ValueError(f"fast_gauss_sum: dimension {d} > 4 is not supported; use the exact sum")
-    p = _check_order(order, "fast_gauss_sum")
+    p = _check_order(default_fast_order(d) if order is None else order, "fast_gauss_sum")
     if not 0 < bound < 1:
         raise ValueError(f"fast_gauss_sum: bound must be in (0, 1), got {bound}")
     h, m_cut = _choose_grid(bound, p, d)
@@ -856,7 +955,7 @@ def fast_gauss_sum(
 
 
 def _fast_log_sum(
-    U: Array, V: Array, a: Array, *, rtol: float, order: int, block: int
+    U: Array, V: Array, a: Array, *, rtol: float, order: int | None, block: int
 ) -> tuple[Array, FastSumInfo]:
     """Log of the whitened sum with relative error <= rtol everywhere (exact fallback)."""
     if not 0 < rtol < 0.1:
@@ -1090,7 +1189,7 @@ def scalar_gaussian_log_kernel_sum(
     block: int = 2048,
     method: str = "exact",
     rtol: float = 1e-4,
-    order: int = 8,
+    order: int | None = None,
 ) -> Array:
     """``log sum_j exp(log_w_j) N(x_i; m_j, v_j)`` in 1-D with a variance per component.
 
@@ -1191,7 +1290,9 @@ def quantize_variances(variances: ArrayLike, ratio: float = 1.5, *, mode: str = 
     return np.maximum(np.exp(k * lr), v) if mode == "up" else np.exp(k * lr)
 
 
-def _scalar_fast(x: Array, m: Array, v: Array, a: Array, *, rtol: float, order: int, block: int) -> Array:
+def _scalar_fast(
+    x: Array, m: Array, v: Array, a: Array, *, rtol: float, order: int | None, block: int
+) -> Array:
     """Fast scaled sum ``log sum_j exp(a_j - (x_i - m_j)^2 / (2 v_j))`` (``a`` includes ``-log sd``)."""
     if not 0 < rtol < 0.1:
         raise ValueError(f"fast Gaussian sum: rtol must be in (0, 0.1), got {rtol}")
