@@ -557,6 +557,18 @@ def _plot_score(out: dict, file: Path) -> None:
 # ============================================================================================
 
 
+def _is_pairs(new, old) -> bool:
+    """``new (n, 1, 3)`` against ``old (1, m, 3)``: the all-pairs broadcast of the O(N^2) sums."""
+    return np.ndim(new) == 3 and np.shape(new)[1] == 1 and np.ndim(old) == 3 and np.shape(old)[0] == 1
+
+
+def _odometry_log_prob(mm, new, old, u):
+    """``mm.log_prob(new, old, u)``, all pairs in one numba pass where the shapes ask for them."""
+    if _is_pairs(new, old):
+        return mm.log_prob_pairs(new[:, 0], old[0], u)
+    return mm.log_prob(new, old, u)
+
+
 @dataclass(frozen=True)
 class RobotModel:
     """MCL model with parameters theta = (log a1..a4, log sigma_hit, eta_short, eta_max, eta_rand).
@@ -614,7 +626,7 @@ class RobotModel:
     def transition(self, particles, u):
         mm = self.motion
         return CallableKernel(
-            lambda new, old: mm.log_prob(new, old, u),
+            lambda new, old: _odometry_log_prob(mm, new, old, u),
             particles,
             sampler=lambda old, rng: mm.sample(old, u, rng),
         )
@@ -624,7 +636,10 @@ class RobotModel:
 
     def grad_log_transition(self, new, old, u):
         alpha = self.unpack()[0]
-        g = self.motion.grad_log_prob_alpha(new, old, u) * alpha
+        if _is_pairs(new, old):  # all pairs: one numba pass (OdometryMotionModel.log_prob_pairs)
+            g = self.motion.log_prob_pairs(new[:, 0], old[0], u, grad=True)[1] * alpha
+        else:
+            g = self.motion.grad_log_prob_alpha(new, old, u) * alpha
         return np.concatenate([g, np.zeros(g.shape[:-1] + (4,))], axis=-1)
 
     def grad_log_likelihood(self, particles, z):
@@ -840,9 +855,19 @@ def cmd_robot(args) -> dict:
     res = recursive_mle(
         Init(truth.with_theta(theta0)), theta0, us, zs, np.random.default_rng(8), N=args.N,
         step=PowerStep(args.gain / args.t0, args.kappa, args.t0), direction="fisher", burn_in=args.burn_in,
-        max_step=0.05,
+        max_step=args.max_step if args.max_step > 0 else None,
     )  # fmt: skip
     wall = time.perf_counter() - t0
+    # fraction of the steps whose component was clipped, per parameter, in each half of the run
+    dth = np.abs(np.diff(res.path, axis=0))
+    half = dth.shape[0] // 2
+    if args.max_step > 0:
+        clip_first = (dth[:half] >= args.max_step * (1 - 1e-9)).mean(axis=0)
+        clip_second = (dth[half:] >= args.max_step * (1 - 1e-9)).mean(axis=0)
+    else:
+        clip_first = clip_second = np.zeros(dth.shape[1])
+    print("clipped fraction, first half ", np.round(clip_first, 4), flush=True)
+    print("clipped fraction, second half", np.round(clip_second, 4), flush=True)
 
     def natural(th):
         a, s, zz = truth.with_theta(th).unpack()
@@ -864,7 +889,9 @@ def cmd_robot(args) -> dict:
         "rel_error": rel.tolist(), "within_10pct": [bool(abs(r) <= 0.1) for r in rel],
         "estimate_avg": avg_vec.tolist(), "rel_error_avg": rel_avg.tolist(),
         "within_10pct_avg": [bool(abs(r) <= 0.1) for r in rel_avg],
-        "path_every_100": path[::100].tolist(),
+        "path_every_100": path[::100].tolist(), "max_step": args.max_step,
+        "clipped_fraction_first_half": clip_first.tolist(),
+        "clipped_fraction_second_half": clip_second.tolist(),
     }  # fmt: skip
     for n, tv, ev, r, av, ra in zip(names, true_vec, est_vec, rel, avg_vec, rel_avg, strict=True):
         print(f"{n:10s} true {tv:.4f} final {ev:.4f} ({r:+.3f})  averaged {av:.4f} ({ra:+.3f})", flush=True)
@@ -1020,6 +1047,8 @@ def main(argv=None) -> int:
         "--gain", type=float, default=20.0, help="step gamma_t = gain / (t0 + t)^kappa * t0^(kappa-1)"
     )
     p.add_argument("--kappa", type=float, default=0.7)
+    p.add_argument("--max-step", type=float, default=0.05, help="clip of each step component (0: none)")
+    p.add_argument("--tag", default="", help="write marginal_robot<tag>.json")
     p = sub.add_parser("robot-cd", help="complete-data MLE of alpha over seeds (identifiability)")
     p.add_argument("--T", type=int, default=5000)
     p.add_argument("--seeds", type=int, default=20)
@@ -1053,7 +1082,7 @@ def main(argv=None) -> int:
     res["total_wall_s"] = round(time.perf_counter() - t0, 1)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    tag = getattr(args, "tag", "") if args.cmd == "filters" else ""
+    tag = getattr(args, "tag", "") if args.cmd in ("filters", "robot") else ""
     (out / f"marginal_{args.cmd}{tag}.json").write_text(json.dumps(res, indent=1))
     return 0
 

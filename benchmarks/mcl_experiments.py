@@ -219,6 +219,14 @@ def make_filter(
     )
 
 
+def cpu_stats(cpu_s: list[float]) -> dict:
+    """Thread CPU time per filter update [ms]: mean and max (``time.thread_time`` around ``step``)."""
+    a = 1000.0 * np.asarray(cpu_s, dtype=np.float64)
+    if a.size == 0:
+        return {"cpu_ms_per_update_mean": None, "cpu_ms_per_update_max": None}
+    return {"cpu_ms_per_update_mean": float(a.mean()), "cpu_ms_per_update_max": float(a.max())}
+
+
 def errors(est: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Position [m] and absolute heading [rad] errors ``(K,)`` of estimates against the reference."""
     d = between(ref, est)
@@ -272,13 +280,33 @@ def converged_at(
 
 
 def run_tracking(
-    site: str, scans, ref, grid, seed: int, quiet: bool, preset: str = "pfslam", keep: dict | None = None
+    site: str,
+    scans,
+    ref,
+    grid,
+    seed: int,
+    quiet: bool,
+    preset: str = "pfslam",
+    keep: dict | None = None,
+    injection: str = "uniform",
 ) -> dict:
     """Tracking from the first reference pose (``keep``, if given, receives the estimated poses)."""
-    mcl = make_filter(grid, scans[0].max_range, preset=preset)
+    inj = {} if injection == "uniform" else {"injection": injection}
+    mcl = make_filter(grid, scans[0].max_range, preset=preset, **inj)
     rng = np.random.default_rng(seed)
+    cpu: list[float] = []
+    last = [time.thread_time()]
+
+    def _tick(i, scan, state, est):
+        now = time.thread_time()
+        if est.updated:
+            cpu.append(now - last[0])
+        last[0] = now
+
     t0 = time.perf_counter()
-    res = mcl.run(scans, rng, initial_pose=ref[0], initial_cov=(0.01, 0.01, 0.003), odom="laser")
+    res = mcl.run(
+        scans, rng, initial_pose=ref[0], initial_cov=(0.01, 0.01, 0.003), odom="laser", callback=_tick
+    )
     wall = time.perf_counter() - t0
     if keep is not None:
         keep["poses"] = res.poses
@@ -330,6 +358,8 @@ def run_tracking(
         "wall_s": wall,
         "ms_per_update": 1000.0 * res.timings["total"] / max(1, res.timings["updates"]),
         "ms_per_update_median": 1000.0 * float(np.median(res.step_s[res.updated])),
+        **cpu_stats(cpu),
+        "injection": injection,
         "timings_s": {k: v for k, v in res.timings.items() if isinstance(v, float)},
         "preset": preset,
         "params": (
@@ -369,24 +399,31 @@ def run_global(
     laser_offset=(0.0, 0.0, 0.0),
     subset: tuple[int, int] | None = None,
     use_fit_ref: bool = True,
+    injection: str = "uniform",
 ) -> dict:
     """Global localization from ``starts`` seeded starts (``subset = (a, b)``: only starts ``a .. b-1``
     of them, exactly as in the full run, to split a run over processes).  ``use_fit_ref``: reset the
     long-term fit average at the first converged estimate to the median fit at the reference poses of
     the even (map) keyframes (``MCL.fit_ref``); ``False`` gives the plain Table 8.3 average."""
     kld = KLDConfig(n_min=500, n_max=n_max, err=KLD_ERR, z=2.326)
+    inj = {} if injection == "uniform" else {"injection": injection}
     mcl = make_filter(grid, scans[0].max_range, kld=kld, laser_offset=laser_offset)
     fit_ref = None
     if use_fit_ref:
         # expected fit at the true pose, from the scans the map was built from (even keyframes)
         even = np.arange(0, len(scans), 2)
         fit_ref = mcl.reference_fit([scans[k] for k in even], ref[even])
-        mcl = make_filter(grid, scans[0].max_range, kld=kld, laser_offset=laser_offset, fit_ref=fit_ref)
+        mcl = make_filter(
+            grid, scans[0].max_range, kld=kld, laser_offset=laser_offset, fit_ref=fit_ref, **inj
+        )
+    elif inj:
+        mcl = make_filter(grid, scans[0].max_range, kld=kld, laser_offset=laser_offset, **inj)
     rng0 = np.random.default_rng(seed)
     K = len(scans)
     starts_k = rng0.integers(0, K - max_updates, size=starts)
     a, b = subset if subset is not None else (0, starts)
     results = []
+    cpu: list[float] = []
     t0 = time.perf_counter()
     for i, s in enumerate(starts_k):
         if not a <= i < b:
@@ -395,7 +432,10 @@ def run_global(
         st = mcl.init_global(rng)
         poses = []
         for k in range(s, s + max_updates):
+            c0 = time.thread_time()
             st, est = mcl.step(st, scans[k], odom_of(scans[k], odom), rng)
+            if est.updated:
+                cpu.append(time.thread_time() - c0)
             poses.append(est.pose)
         pe, he = errors(np.array(poses), ref[s : s + max_updates])
         scored = scored_mask(np.arange(s, s + max_updates), score_every)
@@ -429,6 +469,8 @@ def run_global(
         "median_updates": float(np.median(conv)) if conv else None,
         "p90_updates": float(np.percentile(conv, 90)) if conv else None,
         "wall_s": wall,
+        **cpu_stats(cpu),
+        "injection": injection,
         "runs": results,
     }
     out["targets"] = {
@@ -455,16 +497,19 @@ def run_kidnap(
     score_every: int = 2,
     laser_offset=(0.0, 0.0, 0.0),
     subset: tuple[int, int] | None = None,
+    injection: str = "uniform",
 ) -> dict:
     """Kidnapped robot, ``starts`` seeded jumps (``subset = (a, b)``: only jumps ``a .. b-1``, the
     seeded draws of the others are still made so that every jump is the one of the full run)."""
     kld = KLDConfig(n_min=500, n_max=n_max, err=KLD_ERR, z=2.326)
-    mcl = make_filter(grid, scans[0].max_range, kld=kld, laser_offset=laser_offset)
+    inj = {} if injection == "uniform" else {"injection": injection}
+    mcl = make_filter(grid, scans[0].max_range, kld=kld, laser_offset=laser_offset, **inj)
     rng0 = np.random.default_rng(seed)
     K = len(scans)
     need = window + hold
     a, b = subset if subset is not None else (0, starts)
     results = []
+    cpu: list[float] = []
     t0 = time.perf_counter()
     for i in range(starts):
         rng = np.random.default_rng([seed, i])
@@ -485,7 +530,10 @@ def run_kidnap(
         poses = []
         inj = st.n_injected
         for m, k in enumerate(range(j, j + need)):
+            c0 = time.thread_time()
             st, est = mcl.step(st, scans[k], odo[m], rng)
+            if est.updated:
+                cpu.append(time.thread_time() - c0)
             poses.append(est.pose)
         pe, he = errors(np.array(poses), ref[j : j + need])
         scored = scored_mask(np.arange(j, j + need), score_every)
@@ -520,6 +568,8 @@ def run_kidnap(
         "recovered_fraction": len(ok) / max(1, len(results)),
         "median_updates": float(np.median(rec_u)) if rec_u else None,
         "wall_s": wall,
+        **cpu_stats(cpu),
+        "injection": injection,
         "runs": results,
     }
     out["targets"] = {"recovered>=90%": out["recovered_fraction"] >= 0.90}
@@ -598,6 +648,79 @@ def plot_global(out: dict, path: Path, title: str) -> Path:
     return path
 
 
+def kidnap_snapshots(
+    scans,
+    ref,
+    grid,
+    seed: int,
+    warmup: int,
+    n_max: int,
+    injection: str,
+    *,
+    jump: int = 0,
+    at: tuple[int, ...] = (1, 2, 4),
+    odom: str = "laser",
+    window: int = 30,
+    hold: int = 10,
+) -> dict:
+    """Particles of kidnapping number ``jump`` of :func:`run_kidnap` (the same seeded draws) after
+    ``at`` updates past the jump, with their position errors."""
+    kld = KLDConfig(n_min=500, n_max=n_max, err=KLD_ERR, z=2.326)
+    inj = {} if injection == "uniform" else {"injection": injection}
+    mcl = make_filter(grid, scans[0].max_range, kld=kld, **inj)
+    rng0 = np.random.default_rng(seed)
+    K = len(scans)
+    need = max(at) + 1
+    for i in range(jump + 1):
+        rng = np.random.default_rng([seed, i])
+        s = int(rng0.integers(0, K - warmup))
+        kid = s + warmup
+        far = np.flatnonzero(
+            (np.hypot(*(ref[:, :2] - ref[kid - 1, :2]).T) >= 10.0) & (np.arange(K) <= K - window - hold)
+        )
+        if far.size == 0:
+            continue
+        j = int(far[rng0.integers(0, far.size)])
+    st = mcl.init_pose(ref[s], (0.01, 0.01, 0.003), rng)
+    for k in range(s, kid):
+        st, _ = mcl.step(st, scans[k], odom_of(scans[k], odom), rng)
+    odo = rebased(scans, j, j + need, odom_of(scans[kid - 1], odom), odom)
+    snaps = []
+    for m, k in enumerate(range(j, j + need)):
+        st, est = mcl.step(st, scans[k], odo[m], rng)
+        if m + 1 in at:
+            e = float(np.hypot(*(est.pose[:2] - ref[k, :2])))
+            snaps.append({"update": m + 1, "particles": st.particles.copy(), "truth": ref[k], "error": e})
+    return {"from": ref[kid - 1], "snaps": snaps, "injection": injection}
+
+
+def plot_kidnap(grid: OccupancyGrid, runs: list[dict], path: Path, title: str) -> Path:
+    """Rows: injection variants; columns: the particle set some updates after a kidnapping."""
+    ncol = len(runs[0]["snaps"])
+    fig = _figure((2.6 * ncol, 2.5 * len(runs) + 0.4))
+    axes = np.atleast_2d(fig.subplots(len(runs), ncol))
+    step = max(1, int(round(0.4 / grid.resolution)))
+    prob = grid.probability()[::step, ::step]
+    x0, y0 = grid.origin
+    h, w = grid.shape
+    ext = (x0, x0 + w * grid.resolution, y0, y0 + h * grid.resolution)
+    for row, run in zip(axes, runs, strict=True):
+        for ax, sn in zip(row, run["snaps"], strict=True):
+            ax.imshow(1.0 - prob, cmap="gray", origin="lower", extent=ext, vmin=0, vmax=1)
+            p = sn["particles"]
+            if len(p) > 4000:
+                p = p[:: int(math.ceil(len(p) / 4000))]
+            ax.plot(p[:, 0], p[:, 1], ".", ms=1.0, color="tab:blue", alpha=0.5)
+            ax.plot(*run["from"][:2], "x", color="tab:orange", ms=7, mew=2)
+            ax.plot(*sn["truth"][:2], "o", mfc="none", color="tab:red", ms=8, mew=1.5)
+            ax.set_title(f"{run['injection']}: update {sn['update']}, error {sn['error']:.2f} m", fontsize=8)
+            ax.set_xticks([])
+            ax.set_yticks([])
+    fig.suptitle(title, fontsize=9)
+    fig.savefig(path, dpi=70)
+    return path
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--site", default="intel", help=f"one of {', '.join(SITES)} or 'all'")
@@ -627,12 +750,21 @@ def main(argv=None) -> int:
         help="global/kidnap: run only starts A..B-1 (A:B) of the seeded set, to split a run over processes",
     )
     ap.add_argument(
-        "--plot", type=Path, default=None, help="also draw the tracking / global picture into this folder"
+        "--plot",
+        type=Path,
+        default=None,
+        help="also draw the tracking / global / kidnap (uniform vs sensor injection) picture here",
     )
     ap.add_argument(
         "--no-fit-ref",
         action="store_true",
         help="global: plain Table 8.3 long-term average (no reset to the reference fit; the former rule)",
+    )
+    ap.add_argument(
+        "--injection",
+        choices=["uniform", "sensor"],
+        default="uniform",
+        help="augmented MCL random particles: uniform (Table 8.3) or from the sensor proposal",
     )
     args = ap.parse_args(argv)
     subset = None if args.subset is None else tuple(int(v) for v in args.subset.split(":"))
@@ -645,7 +777,9 @@ def main(argv=None) -> int:
         t_map = time.perf_counter() - t0
         if args.experiment == "tracking":
             keep: dict = {}
-            out = run_tracking(site, scans, ref, grid, args.seed, args.quiet, args.preset, keep)
+            out = run_tracking(
+                site, scans, ref, grid, args.seed, args.quiet, args.preset, keep, injection=args.injection
+            )
             if args.plot is not None:
                 args.plot.mkdir(parents=True, exist_ok=True)
                 title = (
@@ -667,6 +801,7 @@ def main(argv=None) -> int:
                 args.quiet,
                 subset=subset,
                 use_fit_ref=not args.no_fit_ref,
+                injection=args.injection,
             )
             if args.plot is not None:
                 args.plot.mkdir(parents=True, exist_ok=True)
@@ -689,9 +824,35 @@ def main(argv=None) -> int:
                 args.n_max,
                 args.quiet,
                 subset=subset,
+                injection=args.injection,
             )
+            if args.plot is not None:
+                args.plot.mkdir(parents=True, exist_ok=True)
+                a0 = subset[0] if subset is not None else 0
+                runs = [
+                    kidnap_snapshots(
+                        scans,
+                        ref,
+                        grid,
+                        args.seed,
+                        args.warmup,
+                        args.n_max,
+                        m,
+                        jump=a0,
+                        window=args.window,
+                        hold=args.hold,
+                    )
+                    for m in ("uniform", "sensor")
+                ]
+                title = (
+                    f"{site}: kidnapping {a0} (x: before the jump, o: true pose); "
+                    "particles after 1, 2, 4 updates"
+                )
+                plot_kidnap(grid, runs, args.plot / f"{site}-kidnap-injection.png", title)
         out["map"] = {"resolution": grid.resolution, "shape": list(grid.shape), "build_s": t_map}
         tag = "" if args.preset == "pfslam" else f"-{args.preset}"
+        if args.injection != "uniform":
+            tag += f"-{args.injection}"
         if subset is not None and args.experiment != "tracking":
             tag += f"-{subset[0]}-{subset[1]}"
         path = args.out / f"{site}-{args.experiment}{tag}.json"

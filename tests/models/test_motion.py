@@ -382,6 +382,26 @@ def test_grad_log_prob_alpha_matches_finite_differences(name):
         assert np.allclose(g[:, j], fd, rtol=1e-5, atol=1e-4 * (1 + np.abs(fd).max())), (j, g[:, j], fd)
 
 
+@pytest.mark.parametrize("name", list(ODO_CONTROLS))
+def test_odometry_log_prob_pairs_equals_broadcast(name):
+    """The numba all-pairs pass gives the broadcast log_prob / grad_log_prob_alpha values."""
+    u = ODO_CONTROLS[name]
+    m = OdometryMotionModel((0.05, 0.02, 0.03, 0.02), min_var=1e-4)
+    rng = np.random.default_rng(11)
+    old = rng.normal(size=(37, 3)) * np.array([0.3, 0.3, 2.0])
+    new = m.sample(old[rng.integers(37, size=23)], u, rng)
+    new[:3] = old[:3]  # zero displacement: the Jacobian floor
+    lp, g = m.log_prob_pairs(new, old, u, grad=True)
+    ref = m.log_prob(new[:, None], old[None, :], u)
+    gref = m.grad_log_prob_alpha(new[:, None], old[None, :], u)
+    assert lp.shape == (23, 37) and g.shape == (23, 37, 4)
+    np.testing.assert_allclose(lp, ref, rtol=1e-11, atol=1e-9)
+    np.testing.assert_allclose(g, gref, rtol=1e-9, atol=1e-9 * np.abs(gref).max())
+    np.testing.assert_array_equal(m.log_prob_pairs(new, old, u), lp)
+    with pytest.raises(ValueError, match="log_prob_pairs"):
+        m.log_prob_pairs(new[:, None], old, u)
+
+
 # --------------------------------------------------------------------------------------------
 # velocity model
 

@@ -94,6 +94,13 @@ def register(sub) -> None:
     )
     p.add_argument("--no-recovery", action="store_true", help="no random particles (plain MCL / KLD)")
     p.add_argument(
+        "--injection",
+        choices=["uniform", "sensor"],
+        default="uniform",
+        help="recovery particles uniform over free space (default) or drawn where the scan fits "
+        "(sensor resetting / Mixture MCL; --filter standard)",
+    )
+    p.add_argument(
         "--odom",
         choices=["odom", "laser"],
         default="odom",
@@ -241,6 +248,8 @@ def run(args) -> int:
         raise InputError(f"--particles: expected a positive integer, found {args.particles}")
     if args.beams < 1:
         raise InputError(f"--beams: expected a positive integer, found {args.beams}")
+    if args.injection != "uniform" and args.filter != "standard":
+        raise InputError(f"--injection {args.injection}: supported by --filter standard only")
     if not 0 <= args.proposal_fraction < 1:
         raise InputError(f"--proposal-fraction: expected a number in [0, 1), found {args.proposal_fraction}")
     kld = None
@@ -298,7 +307,10 @@ def run(args) -> int:
                 **common,
             )
         else:
-            mcl = MCL(grid, OdometryMotionModel(alpha), fine, extra_noise=[list(c) for c in extra], **common)
+            inj = {} if args.injection == "uniform" else {"injection": args.injection}
+            mcl = MCL(
+                grid, OdometryMotionModel(alpha), fine, extra_noise=[list(c) for c in extra], **common, **inj
+            )
     except ValueError as exc:
         raise InputError(str(exc)) from exc
     rng = np.random.default_rng(args.seed)
@@ -378,6 +390,7 @@ def run(args) -> int:
             "update_min_a": args.update_min_a,
             "resampler": args.resampler,
             "recovery": not args.no_recovery,
+            "injection": args.injection,
             "odom": args.odom,
             "laser_offset": offset,
             "backend": mcl.backend,

@@ -84,6 +84,7 @@ from .kld import KLDConfig, dense_bin_keys
 from .sampling import MapView, gaussian_poses, uniform_free_poses
 from .sensors import (
     BeamWeigher,
+    FieldParams,
     FieldWeigher,
     GenericWeigher,
     beam_params_of,
@@ -324,6 +325,27 @@ class MCL:
         notes).  ``None``: ``w_slow`` is the plain Table 8.3 average from the first fits.
     inject_region : optional
         Where random particles go (see :func:`uniform_free_poses`); default all free space.
+    injection : {"uniform", "sensor"}
+        How the random particles of augmented MCL are drawn: ``"uniform"`` over free space (Table 8.3,
+        the default), or ``"sensor"``: around the poses that best explain the current scan, found by
+        scoring ``inject_candidates`` uniform poses with a cheap likelihood field and hill climbing
+        the best ``inject_keep`` (Mixture MCL / sensor resetting localization:
+        :class:`~pfslam.localization.sensor_injection.SensorInjector`, whose notes say why this is a
+        sound mixture proposal and what it approximates).  Where a uniform draw rarely lands near the
+        true pose (large maps) recovery is much faster.
+    inject_candidates : int
+        ``"sensor"``: uniform candidate poses scored per injection (default 1,000,000; 24 MB).
+    inject_keep : int
+        ``"sensor"``: best candidates refined and kept as modes of the proposal.
+    inject_beams : int
+        ``"sensor"``: beams of the candidate score (valid readings below ``inject_max_range``).
+    inject_max_range : float
+        ``"sensor"``: longest reading [m] used in the candidate score.
+    inject_uniform : float
+        ``"sensor"``: fraction of the injected particles still drawn uniformly (defensive component:
+        the proposal keeps support on all free space).
+    inject_sigma : (sigma_xy, sigma_theta)
+        ``"sensor"``: spread [m], [rad] of the injected particles around each mode.
     extra_noise : sequence of (fraction, sigma_xy, sigma_theta), optional
         Extra Gaussian noise added after the motion model to disjoint fractions of the particles at
         each update: a scale mixture that gives the motion model heavier tails than the Gaussian
@@ -368,6 +390,13 @@ class MCL:
         kidnap_prior: float | None = None,
         inject_confirm: bool = True,
         inject_region=None,
+        injection: str = "uniform",
+        inject_candidates: int = 1_000_000,
+        inject_keep: int = 100,
+        inject_beams: int = 24,
+        inject_max_range: float = 30.0,
+        inject_uniform: float = 0.1,
+        inject_sigma: tuple[float, float] = (0.1, math.radians(2.0)),
         fit_ref: float | None = None,
         extra_noise: Iterable[tuple[float, float, float]] | None = None,
         odom_jump: float | None = 3.0,
@@ -481,6 +510,37 @@ class MCL:
                     f"MCL: coarse_sensor_model must be of the same kind as the sensor model "
                     f"({self.weigher.kind}), got {self.coarse_weigher.kind}"
                 )
+        if injection not in ("uniform", "sensor"):
+            raise ValueError(f"MCL: injection must be 'uniform' or 'sensor', got {injection!r}")
+        self.injection = injection
+        self.injector = None
+        if injection == "sensor":
+            from .sensor_injection import SensorInjector
+
+            # the candidate score and the refinement use the smoothed likelihood field: the coarse
+            # model if it is one, else the sensor model if it is one, else sigma 0.3 m
+            fp = field_params_of(coarse_sensor_model) if coarse_sensor_model is not None else None
+            fp = fp or field_params_of(sensor_model) or FieldParams(sigma_hit=0.3)
+            refine = (
+                self.coarse_weigher
+                if isinstance(self.coarse_weigher, FieldWeigher)
+                else (self.weigher if isinstance(self.weigher, FieldWeigher) else FieldWeigher(self.view, fp))
+            )
+            self.injector = SensorInjector(
+                self.view,
+                refine,
+                sigma=fp.sigma_hit,
+                z_hit=fp.z_hit,
+                z_rand=fp.z_rand,
+                candidates=inject_candidates,
+                keep=inject_keep,
+                beams=inject_beams,
+                max_range=inject_max_range,
+                uniform=inject_uniform,
+                sigma_xy=float(inject_sigma[0]),
+                sigma_theta=float(inject_sigma[1]),
+                cells=self._inject_cells,
+            )
 
     # ------------------------------------------------------------------------------- helpers
 
@@ -753,7 +813,7 @@ class MCL:
         n_res = state.n_resamples
         n_inj = state.n_injected
         if do_resample:
-            particles, injected, parent = self._resample(particles, w, p_inject, rng)
+            particles, injected, parent = self._resample(particles, w, p_inject, rng, scan=scan)
             if self.inject_confirm and (prov is not None or injected.any()):
                 # provisional status follows the lineage; injected poses start provisional
                 inherited = np.zeros(particles.shape[0], dtype=bool) if prov is None else prov[parent]
@@ -855,14 +915,14 @@ class MCL:
         return float(np.quantile(fits, q))
 
     def _resample(
-        self, particles: Array, w: Array, p_inject: float, rng: np.random.Generator
+        self, particles: Array, w: Array, p_inject: float, rng: np.random.Generator, scan=None
     ) -> tuple[Array, NDArray[np.bool_]]:
         """Resample (KLD or fixed count), replacing draws by random poses with probability ``p_inject``.
 
         Returns the new particles ``(M, 3)``, which of them are random poses ``(M,)`` and the index
-        of the parent of each other one ``(M,)`` (0 for random poses).
+        of the parent of each other one ``(M,)`` (0 for random poses).  ``scan``: the scan of this
+        update (for ``injection="sensor"``).
         """
-        view = self.view
         if self.kld is None:
             n = self.n_particles
             n_inj = int(rng.binomial(n, p_inject)) if p_inject > 0 else 0
@@ -870,7 +930,7 @@ class MCL:
             mask = np.zeros(n, dtype=bool)
             if n_inj == 0:
                 return np.ascontiguousarray(particles[idx]), mask, idx
-            rand = uniform_free_poses(view, n_inj, rng, cells=self._inject_cells)
+            rand = self._random_poses(n_inj, rng, scan)
             mask[n - n_inj :] = True
             parent = np.concatenate([idx, np.zeros(n_inj, dtype=np.int64)])
             return np.ascontiguousarray(np.concatenate([particles[idx], rand])), mask, parent
@@ -880,7 +940,7 @@ class MCL:
         if p_inject > 0:
             u_inj = rng.random(n_max)
             inj_mask = u_inj < p_inject
-            pool = uniform_free_poses(view, int(inj_mask.sum()), rng, cells=self._inject_cells)
+            pool = self._random_poses(int(inj_mask.sum()), rng, scan)
             (pkeys, poolkeys), nk = dense_bin_keys(particles, pool, bin_xy=k.bin_xy, bin_theta=k.bin_theta)
             rkeys = np.zeros(n_max, dtype=np.int64)
             rkeys[inj_mask] = poolkeys
@@ -926,6 +986,14 @@ class MCL:
             mask,
             parent,
         )
+
+    def _random_poses(self, n: int, rng: np.random.Generator, scan) -> Array:
+        """The ``n`` random poses of augmented MCL: uniform (Table 8.3) or from the sensor proposal."""
+        if self.injector is None or scan is None or n == 0:
+            return uniform_free_poses(self.view, n, rng, cells=self._inject_cells)
+        r = np.asarray(scan.ranges, dtype=np.float64)
+        a = np.asarray(scan.angles, dtype=np.float64)
+        return self.injector.draw(n, r, a, float(scan.max_range), self._offset(scan), rng)
 
     # ------------------------------------------------------------------------------------- run
 

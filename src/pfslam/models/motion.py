@@ -650,6 +650,46 @@ class OdometryMotionModel:
         tb = sum(_log_normal(e, v) for e, v in zip(e_b, var, strict=True))
         return np.logaddexp(ta, tb) - log_jac
 
+    def log_prob_pairs(
+        self, new: ArrayLike, old: ArrayLike, u: Any, *, grad: bool = False
+    ) -> Array | tuple[Array, Array]:
+        """:meth:`log_prob` (and :meth:`grad_log_prob_alpha`) for all pairs, in one numba pass.
+
+        The O(N M) sums of the marginal particle filter and of the marginal score need the
+        density of every new particle under every previous one; this computes the same values as
+        ``log_prob(new[:, None], old[None, :], u)`` (to round-off, tested) without the ``(N, M)``
+        temporaries of the broadcast version.
+
+        Parameters
+        ----------
+        new : array_like, shape (N, 3)
+        old : array_like, shape (M, 3)
+        u : control
+        grad : bool
+            Also return the gradient with respect to ``alpha``.
+
+        Returns
+        -------
+        logp : ndarray, shape (N, M)
+        dlogp : ndarray, shape (N, M, 4)
+            Only with ``grad=True``.
+        """
+        a = _as_pose_array(new, "new")
+        b = _as_pose_array(old, "old")
+        if a.ndim != 2 or b.ndim != 2:
+            raise ValueError(
+                f"log_prob_pairs: new and old must be (N, 3) and (M, 3), got {a.shape}, {b.shape}"
+            )
+        d = self.decompose(u)
+        feat = self.features(d)
+        var = feat @ np.asarray(self.alpha, dtype=np.float64) + self.min_var
+        logp = np.empty((a.shape[0], b.shape[0]))
+        g = np.empty((a.shape[0], b.shape[0], 4) if grad else (0, 0, 4))
+        _odometry_pairs_kernel(
+            np.ascontiguousarray(a), np.ascontiguousarray(b), d, var, feat, bool(grad), logp, g
+        )
+        return (logp, g) if grad else logp
+
     def grad_log_prob_alpha(self, new: ArrayLike, old: ArrayLike, u: Any) -> Array:
         """Gradient of :meth:`log_prob` with respect to ``alpha``.
 
@@ -676,6 +716,51 @@ class OdometryMotionModel:
             return sum((0.5 * (e * e / v - 1.0) / v)[..., None] * f for e, v, f in terms)
 
         return wa * grad(e_a) + wb * grad(e_b)
+
+
+@njit(cache=True)
+def _odometry_pairs_kernel(new, old, d, var, feat, want_grad, logp, grad):  # pragma: no cover - compiled
+    """``logp[i, j] = log p(new_i | old_j, u)`` and its alpha-gradient (see ``log_prob``)."""
+    n, m = new.shape[0], old.shape[0]
+    lv = np.log(var)
+    cs = np.cos(old[:, 2])
+    sn = np.sin(old[:, 2])
+    ea = np.empty(3)
+    eb = np.empty(3)
+    for i in range(n):
+        for j in range(m):
+            dx = new[i, 0] - old[j, 0]
+            dy = new[i, 1] - old[j, 1]
+            hx = cs[j] * dx + sn[j] * dy
+            hy = -sn[j] * dx + cs[j] * dy
+            ht = _wrap(new[i, 2] - old[j, 2])
+            th = math.hypot(hx, hy)
+            r1h = math.atan2(hy, hx)
+            r2h = ht - r1h
+            ea[0] = _wrap(r1h - d[0])
+            ea[1] = th - d[1]
+            ea[2] = _wrap(r2h - d[2])
+            eb[0] = _wrap(r1h + math.pi - d[0])
+            eb[1] = -th - d[1]
+            eb[2] = _wrap(r2h - math.pi - d[2])
+            ta = 0.0
+            tb = 0.0
+            for k in range(3):
+                ta += -0.5 * (_LOG_2PI + lv[k] + ea[k] * ea[k] / var[k])
+                tb += -0.5 * (_LOG_2PI + lv[k] + eb[k] * eb[k] / var[k])
+            hi = max(ta, tb)
+            lse = hi + math.log1p(math.exp(min(ta, tb) - hi))
+            logp[i, j] = lse - math.log(max(th, _JAC_FLOOR))
+            if want_grad:
+                wa = math.exp(ta - lse)
+                wb = math.exp(tb - lse)
+                for q in range(4):
+                    acc = 0.0
+                    for k in range(3):
+                        dv = wa * 0.5 * (ea[k] * ea[k] / var[k] - 1.0) / var[k]
+                        dv += wb * 0.5 * (eb[k] * eb[k] / var[k] - 1.0) / var[k]
+                        acc += dv * feat[k, q]
+                    grad[i, j, q] = acc
 
 
 # --------------------------------------------------------------------------------------------

@@ -166,6 +166,17 @@ def _writable(table, p, ix, iy, tx0, ty0, bits, cells, refs, free, meta):  # pra
     return t
 
 
+@njit(cache=True, error_model="numpy")
+def _make_writable(table, p, ix, iy, tx0, ty0, bits, cells, refs, free, meta):  # pragma: no cover - compiled
+    """:func:`_writable` as a real call, for the slow path (tile missing or shared) of the hot loops.
+
+    The hot loops read ``table`` and ``refs`` themselves and call this only when the tile must be
+    allocated or copied: every inlined use of a helper that takes arrays costs numba a pair of atomic
+    reference-count updates per array (``NRT_incref`` / ``NRT_decref``), which took about a third of the
+    map-update time when the tile look-up of every traced cell went through the inlined :func:`_writable`."""
+    return _writable(table, p, ix, iy, tx0, ty0, bits, cells, refs, free, meta)
+
+
 @njit(cache=True, error_model="numpy", inline="always")
 def _occupied_at(table, p, ix, iy, tx0, ty0, bits, cells, occ_thresh):  # pragma: no cover - compiled
     t = _lookup(table, p, ix, iy, tx0, ty0, bits)
@@ -198,21 +209,6 @@ def _nearest_search(table, p, qx, qy, tx0, ty0, bits, cells, occ_thresh, radius)
     return bx, by
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def _set_near(table, p, qx, qy, packed, tx0, ty0, bits, cells, refs, free, meta):  # pragma: no cover
-    """Write ``near(q) = packed`` if it differs (copying or allocating the tile only then)."""
-    m = (1 << bits) - 1
-    t = _lookup(table, p, qx, qy, tx0, ty0, bits)
-    if t >= 0:
-        if cells[t, qy & m, qx & m, NEAR] == packed:
-            return
-    elif packed == NEAR_NONE_PACKED:
-        return
-    t = _writable(table, p, qx, qy, tx0, ty0, bits, cells, refs, free, meta)
-    if t >= 0:
-        cells[t, qy & m, qx & m, NEAR] = packed
-
-
 @njit(cache=True, error_model="numpy")
 def _update_near(
     table, p, buf, n, tx0, ty0, bits, cells, refs, free, meta, occ_thresh, radius
@@ -227,6 +223,8 @@ def _update_near(
     if n == 0:
         return
     m = (1 << bits) - 1
+    TY = table.shape[1]
+    TX = table.shape[2]
     r2 = radius * radius
     off = np.int64(1) << 30
     key = np.empty(n, dtype=np.int64)
@@ -245,7 +243,14 @@ def _update_near(
         cx = buf[first, 0]
         cy = buf[first, 1]
         was = buf[first, 2] == 0  # the first change was to free: it was occupied before
-        now = _occupied_at(table, p, cx, cy, tx0, ty0, bits, cells, occ_thresh)
+        now = False
+        ty = (cy >> bits) - ty0
+        tx = (cx >> bits) - tx0
+        if ty >= 0 and tx >= 0 and ty < TY and tx < TX:
+            t = table[p, ty, tx]
+            if t >= 0:
+                h = cells[t, cy & m, cx & m, HITS]
+                now = h > 0 and h >= occ_thresh * cells[t, cy & m, cx & m, VISITS]
         if was != now:
             change[nc, 0] = cx
             change[nc, 1] = cy
@@ -268,7 +273,11 @@ def _update_near(
                     continue
                 qx = cx + dx
                 qy = cy + dy
-                t = _lookup(table, p, qx, qy, tx0, ty0, bits)
+                ty = (qy >> bits) - ty0
+                tx = (qx >> bits) - tx0
+                if ty < 0 or tx < 0 or ty >= TY or tx >= TX:
+                    continue
+                t = table[p, ty, tx]
                 if t < 0 or cells[t, qy & m, qx & m, NEAR] != pack2(-dx, -dy):
                     continue
                 if nd < 0:
@@ -282,7 +291,11 @@ def _update_near(
                     if d2 < best:
                         best = d2
                         packed = pack2(ox, oy)
-                _set_near(table, p, qx, qy, packed, tx0, ty0, bits, cells, refs, free, meta)
+                # set near(q) = packed if it differs (t is q's tile, observed)
+                if cells[t, qy & m, qx & m, NEAR] != packed:
+                    if refs[t] > 1:
+                        t = _make_writable(table, p, qx, qy, tx0, ty0, bits, cells, refs, free, meta)
+                    cells[t, qy & m, qx & m, NEAR] = packed
     for k in range(nc):
         if kinds[k] != 1:
             continue
@@ -360,7 +373,7 @@ def _propagate(
                         if ox * ox + oy * oy <= d2:
                             continue
                 if not writable:
-                    t = _writable(table, p, x, qy, tx0, ty0, bits, cells, refs, free, meta)
+                    t = _make_writable(table, p, x, qy, tx0, ty0, bits, cells, refs, free, meta)
                     writable = True
                 cells[t, ly, x & m, NEAR] = pack2(-dx, -dy)
             qx = seg_end + 1
@@ -404,6 +417,8 @@ def _insert_scan(
     if buf.shape[0] < total:
         buf = np.empty((max(total, 2 * buf.shape[0]), 3), dtype=np.int64)
     n = 0
+    TY = table.shape[1]
+    TX = table.shape[2]
     for b in range(ex.shape[0]):
         fx = ex[b] * inv_res
         fy = ey[b] * inv_res
@@ -424,7 +439,13 @@ def _insert_scan(
             if (x >> bits) != ctx or (y >> bits) != cty:
                 ctx = x >> bits
                 cty = y >> bits
-                t = _writable(table, p, x, y, tx0, ty0, bits, cells, refs, free, meta)
+                t = -1
+                tyy = cty - ty0
+                txx = ctx - tx0
+                if tyy >= 0 and txx >= 0 and tyy < TY and txx < TX:
+                    t = table[p, tyy, txx]
+                    if t < 0 or refs[t] > 1:
+                        t = _make_writable(table, p, x, y, tx0, ty0, bits, cells, refs, free, meta)
             if t >= 0:
                 lx = x & m
                 ly = y & m
@@ -448,7 +469,13 @@ def _insert_scan(
             if e2 <= dx:
                 err += dx
                 y += sy
-        t = _writable(table, p, x1, y1, tx0, ty0, bits, cells, refs, free, meta)
+        t = -1
+        tyy = (y1 >> bits) - ty0
+        txx = (x1 >> bits) - tx0
+        if tyy >= 0 and txx >= 0 and tyy < TY and txx < TX:
+            t = table[p, tyy, txx]
+            if t < 0 or refs[t] > 1:
+                t = _make_writable(table, p, x1, y1, tx0, ty0, bits, cells, refs, free, meta)
         if t < 0:
             continue
         lx = x1 & m
