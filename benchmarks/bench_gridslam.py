@@ -10,6 +10,9 @@
   truth and against the odometry.
 
 Targets (the issue's): >= 3000 particle-updates/s on Intel on one core; ATE <= 0.05 m in simulation.
+``intel_poses_sha1`` fingerprints the seeded trajectory (odometry-chained between updates): speed work
+must leave it unchanged (``02162f236c32`` on the project machine since the 13 Dec speed pass, which kept
+every result bit for bit).
 Peak memory on Freiburg campus is measured by ``benchmarks/gridslam_experiments.py --dataset
 semi/fr-campus`` (a 4-minute run, not part of this benchmark).
 
@@ -18,6 +21,7 @@ Run ``python benchmarks/bench_gridslam.py`` to print the results.
 
 from __future__ import annotations
 
+import hashlib
 import time
 
 import numpy as np
@@ -57,6 +61,8 @@ def _intel(seed: int) -> dict:
                 out[f"intel_{k}_s"] = round(res.timings[k], 2)
             out["intel_speed_target"] = 3000
             out["intel_speed_ok"] = bool(pu / wall >= 3000)
+            # fingerprint of the seeded trajectory: a speed change must leave it as it is
+            out["intel_poses_sha1"] = hashlib.sha1(np.ascontiguousarray(res.poses).tobytes()).hexdigest()[:12]
     return out
 
 

@@ -203,3 +203,102 @@ def test_compose_frames_consistent():
     pr = np.array([off[0] + c * 1.5, off[1] + s * 1.5])
     cw, sw = math.cos(pose[2]), math.sin(pose[2])
     np.testing.assert_allclose(p[:2], [pose[0] + cw * pr[0] - sw * pr[1], pose[1] + sw * pr[0] + cw * pr[1]])
+
+
+def _objective_args(m, pts, sigma=0.1, outlier=0.05):
+    from pfslam.slam.gridslam.scanmatch import beam_tables
+
+    ell, w = beam_tables(outlier)
+    return (pts, np.zeros_like(pts), m.table, 0, m.tx0, m.ty0, m.bits, m.inv_res, m.resolution, m.cells,
+            0.5 / sigma**2, ell, w, math.log(outlier))  # fmt: skip
+
+
+def test_early_exit_keeps_every_decision_against_the_threshold(room_map):
+    """The objective with a threshold ``stop`` (the lattice search's early exit) is the exact objective
+    whenever that is above ``stop``, and below ``stop`` whenever the exact one is: for 400 random poses
+    and thresholds around the exact values (some exits happen), with and without the motion prior."""
+    from pfslam.slam.gridslam.scanmatch import _objective
+
+    rng = np.random.default_rng(5)
+    true = np.array([4.0, 3.0, 0.3])
+    pts, _ = _points(_scan(true))
+    args = _objective_args(room_map, pts)
+    H0, g0, nocorr = np.zeros((0, 0)), np.zeros(0), np.zeros((0, 3))
+    info = 1.0 / np.array([0.1, 0.1, 0.05]) ** 2
+    exits = 0
+    for k in range(400):
+        x = true + rng.normal(0.0, [0.15, 0.15, 0.1])
+        use_prior = bool(k % 2)
+        gain = (1.0, 0.5)[k % 4 // 2]
+        common = (gain, true, info, use_prior, False, H0, g0, nocorr, False)
+        exact, _, _ = _objective(x, *args, *common, -np.inf)
+        stop = exact + rng.normal(0.0, 20.0)
+        got, _, _ = _objective(x, *args, *common, stop)
+        assert (got > stop) == (exact > stop)
+        if got != exact:
+            exits += 1
+            assert got < stop and exact < stop
+    assert 20 < exits < 400
+
+
+def test_wide_search_equals_an_unpruned_lattice(room_map):
+    """``_search`` (lattice with early exits, then Levenberg-Marquardt from the 3 best) gives bit for bit
+    the result of the same search written out with full evaluations."""
+    from pfslam.slam.gridslam.scanmatch import _gn, _objective, _search, _wrap
+
+    true = np.array([6.0, 4.0, -0.5])
+    pts, _ = _points(_scan(true, np.random.default_rng(2), 0.01))
+    args = _objective_args(room_map, pts)
+    sig = np.array([0.1, 0.05])
+    info = 1.0 / np.array([0.1, 0.1, 0.05]) ** 2
+    x0 = true + np.array([0.07, -0.06, 0.09])
+    H0, g0, nocorr = np.zeros((0, 0)), np.zeros(0), np.zeros((0, 3))
+    got = _search(x0, pts, np.zeros_like(pts), *args[2:10], sig, *args[11:], 1.0, x0, info, True, 4, 6, 0.025,
+                  1, 0.1, 3, nocorr)  # fmt: skip
+    # the same lattice, every point evaluated in full, the 3 best kept (first come first served on ties)
+    lat = []
+    for k in range(-6, 7):
+        for i in range(-1, 2):
+            for j in range(-1, 2):
+                xs = np.array([x0[0] + i * 0.1, x0[1] + j * 0.1, _wrap(x0[2] + k * 0.025)])
+                o, _, _ = _objective(xs, *args[:10], 0.5 / sig[0] ** 2, *args[11:], 1.0, x0, info, True,
+                                     False, H0, g0, nocorr, False, -np.inf)  # fmt: skip
+                lat.append((o, len(lat), xs))
+    best = sorted(lat, key=lambda e: (-e[0], e[1]))[:3]
+    results = []
+    for _o, _, xs in best:
+        results.append(_gn(xs, pts, np.zeros_like(pts), *args[2:10], sig, *args[11:], 1.0, x0, info, True, 4,
+                           0.5 * sig[0] + 0.1, 0.1, nocorr))  # fmt: skip
+    want = max(results, key=lambda r: r[1])  # first of equal objectives, as _search
+    np.testing.assert_array_equal(got[0], want[0])
+    assert got[1] == want[1] and got[2] == want[2] and got[3] == want[3]
+    assert got[4] == len(lat) + sum(r[4] for r in results)
+
+
+@pytest.mark.parametrize("min_inliers", [0, 10_000])
+def test_match_correspondences_equal_a_fresh_search(room_map, min_inliers):
+    """The correspondences ``_match`` hands back (``cout``) are those of the pose it returns: the
+    objective, Hessian and gradient evaluated from them (another kernel width, with normals) equal bit
+    for bit a fresh evaluation that searches the map -- also when the rotation search (forced by an
+    unreachable ``min_inliers``) provides the result."""
+    from pfslam.slam.gridslam.scanmatch import _match, _objective
+
+    true = np.array([3.5, 4.2, 2.0])
+    pts, nrm = _points(_scan(true, np.random.default_rng(4), 0.01))
+    args = _objective_args(room_map, pts)
+    sig = np.array([0.1, 0.05])
+    info = 1.0 / np.array([0.1, 0.1, 0.05]) ** 2
+    x0 = true + np.array([0.04, 0.05, -0.03])
+    cout = np.full((pts.shape[0] + 1, 3), np.nan)
+    x, _ll, n_in, _it = _match(x0, pts, np.zeros_like(pts), *args[2:10], sig, *args[11:], 1.0, x0, info, True,
+                               4, min_inliers, 6, 0.025, cout)  # fmt: skip
+    assert n_in > 200 and np.all(np.isfinite(cout[:-1]))
+    res = []
+    for corr in (cout[:-1], np.zeros((0, 3))):
+        H, g = np.zeros((3, 3)), np.zeros(3)
+        o = _objective(x, pts, nrm, *args[2:10], 0.5 / 0.075**2, *args[11:], 1.0, x0, info, True, True, H, g,
+                       corr, True, -np.inf)  # fmt: skip
+        res.append((o, H, g))
+    assert res[0][0] == res[1][0]
+    np.testing.assert_array_equal(res[0][1], res[1][1])
+    np.testing.assert_array_equal(res[0][2], res[1][2])

@@ -212,3 +212,102 @@ def test_bad_insert_shapes():
         m.resample([0])
     with pytest.raises(ValueError):
         m.counts(5)
+
+
+def _ref_insert(cells, pose, ranges, angles, is_hit, res):
+    """Plain-Python reference of one scan insertion into a dict ``(ix, iy) -> [hits, visits, mx, my]``:
+    the same Bresenham trace, counting model, int16 halving and int8 mean as the kernel, cell by cell."""
+    x0 = math.floor(pose[0] / res)
+    y0 = math.floor(pose[1] / res)
+
+    def visit(c):
+        if c[1] == 32767:
+            c[0] //= 2
+            c[1] //= 2
+        c[1] += 1
+
+    for r, a, hit in zip(ranges, angles, is_hit):
+        fx = (pose[0] + r * math.cos(pose[2] + a)) / res
+        fy = (pose[1] + r * math.sin(pose[2] + a)) / res
+        x1, y1 = math.floor(fx), math.floor(fy)
+        dx, dy = abs(x1 - x0), -abs(y1 - y0)
+        sx, sy = (1 if x0 < x1 else -1), (1 if y0 < y1 else -1)
+        err, x, y = dx + dy, x0, y0
+        while (x, y) != (x1, y1):
+            visit(cells.setdefault((x, y), [0, 0, 0, 0]))
+            e2 = 2 * err
+            if e2 >= dy:
+                err += dy
+                x += sx
+            if e2 <= dx:
+                err += dx
+                y += sy
+        c = cells.setdefault((x1, y1), [0, 0, 0, 0])
+        visit(c)
+        if hit:
+            c[0] += 1
+            ox = min(max((fx - x1 - 0.5) * 256.0, -128.0), 127.0)
+            oy = min(max((fy - y1 - 0.5) * 256.0, -128.0), 127.0)
+            c[2] = int(min(max(round(c[2] + (ox - c[2]) / c[0]), -128.0), 127.0))
+            c[3] = int(min(max(round(c[3] + (oy - c[3]) / c[0]), -128.0), 127.0))
+
+
+def _assert_equals_reference(m, p, ref, res):
+    c, origin = m.cells_dense(p)
+    ox, oy = round(origin[0] / res), round(origin[1] / res)
+    got = c[..., :2].astype(np.int64)
+    want = np.zeros_like(got)
+    want_mean = np.zeros(got.shape[:2], dtype=np.int64)
+    for (x, y), (h, v, mx, my) in ref.items():
+        want[y - oy, x - ox] = (h, v)
+        want_mean[y - oy, x - ox] = ((mx & 0xFF) << 8) | (my & 0xFF)
+    np.testing.assert_array_equal(got, want)
+    hit = want[..., 0] > 0
+    np.testing.assert_array_equal(c[..., 2].astype(np.int64)[hit] & 0xFFFF, want_mean[hit])
+
+
+def test_insert_equals_a_plain_reference_with_sharing():
+    """Small tiles (16 x 16: many tile crossings), three particles resampled at random between scans (so
+    tiles are shared, copied on write, freed and reused), hits and max-range beams: every particle's
+    hits, visits and means equal a cell-by-cell plain-Python reference of the same model, and its near
+    field the brute-force nearest occupied cell."""
+    rng = np.random.default_rng(11)
+    res, n = 0.05, 3
+    m = TileMaps(n, res, bits=4, radius=3, occ_thresh=0.4)
+    refs = [{} for _ in range(n)]
+    for k in range(8):
+        base = np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(-3, 3)])
+        poses = base + rng.normal(0.0, [0.03, 0.03, 0.02], (n, 3))
+        r, a = _scan_pose_rays(rng, 90, 0.2, 2.5)
+        hit = rng.random(90) < 0.8
+        m.insert(poses, r, a, hit)
+        for p in range(n):
+            _ref_insert(refs[p], poses[p], r, a, hit, res)
+        if k % 2:
+            idx = np.sort(rng.integers(0, n, n))
+            m.resample(idx)
+            refs = [{c: list(v) for c, v in refs[i].items()} for i in idx]
+    st = m.stats()
+    assert st.copies > 0 and int(m.meta[5]) > 0
+    for p in range(n):
+        _assert_equals_reference(m, p, refs[p], res)
+        occ, _ = m.occupied(p)
+        near, _ = m.near_field(p)
+        d2 = _brute_near_d2(occ, 3)
+        ys, xs = np.nonzero(near[..., 0] != NEAR_NONE)
+        np.testing.assert_array_equal(near[ys, xs, 0] ** 2 + near[ys, xs, 1] ** 2, d2[ys, xs])
+
+
+def test_visit_counts_halve_at_the_int16_limit():
+    """Counts halve (hits and visits together) when a cell's visits reach 32767, as the reference."""
+    res = 0.05
+    m = TileMaps(1, res, radius=2)
+    ref = {}
+    r = np.array([0.3, 0.3 + 1e-9] * 100)
+    a = np.zeros(200)
+    hit = np.array([True, False] * 100)
+    for _ in range(170):
+        m.insert([[0.01, 0.01, 0.0]], r, a, hit)
+        _ref_insert(ref, [0.01, 0.01, 0.0], r, a, hit, res)
+    assert max(v[1] for v in ref.values()) < 32767 < 170 * 200
+    _assert_equals_reference(m, 0, ref, res)

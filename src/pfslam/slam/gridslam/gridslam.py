@@ -493,6 +493,7 @@ class GridSLAM:
         self._failed = 0
         self.timings = {"scan_matching": 0.0, "map_update": 0.0, "resampling": 0.0, "total": 0.0}
         self._info = np.zeros((self.n, 4))
+        self._nocorr = np.zeros((0, 3))
 
     # ------------------------------------------------------------------------------------ state
     @property
@@ -744,7 +745,7 @@ class GridSLAM:
                 x0, prep.points, prep.normals, m.table, particle, m.tx0, m.ty0, m.bits, m.inv_res,
                 m.resolution, m.cells, self._sigmas, self._ell_t, self._w_t, math.log(p.outlier),
                 1.0 / p.pgain,
-                x0, info, True, p.iterations, n_rot, 0.5 * p.astep, 1, 2.0 * p.lstep, 3,
+                x0, info, True, p.iterations, n_rot, 0.5 * p.astep, 1, 2.0 * p.lstep, 3, self._nocorr,
             )  # fmt: skip
             if n_in >= p.minimumScore * prep.points.shape[0]:
                 out[k] = x

@@ -263,6 +263,9 @@ def _eval(
     g,
     corr,
     refine,
+    stop,
+    sgain,
+    slp,
 ):  # pragma: no cover - compiled
     """Log-likelihood ``sum_b ell_b`` of robot pose ``(x, y, th)``; with ``want`` also the Gauss-Newton
     sums ``H = sum w J^T J`` and ``g = sum w J^T e`` (``e`` the residuals, ``w`` the responsibilities).
@@ -270,7 +273,15 @@ def _eval(
     Correspondences are read from the map when ``corr`` is empty, else taken from ``corr (M, 3)``
     (``found, mx, my``) -- and written there when ``corr`` has ``M + 1`` rows (row ``M`` unused).
     With ``refine`` the 8 neighbours of the near field's cell are searched for a closer mean point.
-    Returns ``(loglik, inliers)`` (inliers: beams with responsibility > 0.5)."""
+    Returns ``(loglik, inliers)`` (inliers: beams with responsibility > 0.5).
+
+    Early exit: with ``stop > -inf`` the sum stops (and the partial ``loglik`` is returned) once
+    ``sgain * loglik + slp`` falls below ``stop`` by more than a margin.  Every ``ell_b`` is at most
+    the largest table value (``log 1 = 0`` up to rounding, below ``1e-15`` for any ``alpha``) and
+    rounding is monotone, so the remaining beams can raise the partial sum by less than ``M * 1e-11``
+    (for ``|loglik| < 2**15``); the margin ``1e-6 (1 + |stop|) + sgain M 1e-11`` covers that, so an
+    evaluation that stops would have ended below ``stop`` too, and a caller that only keeps values
+    above ``stop`` (the lattice of :func:`_search`) takes the same decisions as without it."""
     c = math.cos(th)
     s = math.sin(th)
     msk = (1 << bits) - 1
@@ -284,7 +295,11 @@ def _eval(
             g[i] = 0.0
             for j in range(3):
                 H[i, j] = 0.0
+    pruning = stop > -np.inf
+    stop_m = stop - (1e-6 * (1.0 + abs(stop)) + sgain * M * 1e-11) if pruning else stop
     for b in range(M):
+        if pruning and (b & 7) == 0 and sgain * ll + slp < stop_m:
+            return ll, n_in
         prx = pts[b, 0]
         pry = pts[b, 1]
         wx = x + c * prx - s * pry
@@ -486,9 +501,14 @@ def _objective(
     g,
     corr,
     refine,
+    stop,
 ):  # pragma: no cover - compiled
     """``gain * loglik + log prior`` at ``x``; with ``want``: ``H`` (negative Hessian, GN) and ``g``
-    (gradient) of it.  Returns ``(objective, loglik, inliers)``."""
+    (gradient) of it.  Returns ``(objective, loglik, inliers)``.  ``stop``: see :func:`_eval` (-inf: off;
+    a value that stopped early is below ``stop`` and an upper bound of the objective, not its value)."""
+    lp0 = 0.0
+    if use_prior and stop > -np.inf:
+        lp0 = _prior_terms(x, mu, info, False, H, g)
     ll, n_in = _eval(
         x[0],
         x[1],
@@ -512,6 +532,9 @@ def _objective(
         g,
         corr,
         refine,
+        stop,
+        gain,
+        lp0,
     )
     obj = gain * ll
     if want:
@@ -549,9 +572,14 @@ def _gn(
     max_iter,
     max_step,
     max_rot,
+    cout,
 ):  # pragma: no cover - compiled
     """Levenberg-Marquardt from ``x`` with the kernel widths ``sigmas`` (coarse to fine).  Returns the
-    pose ``(3,)``, the objective, the log-likelihood and inliers at the last width, and the iterations."""
+    pose ``(3,)``, the objective, the log-likelihood and inliers at the last width, and the iterations.
+
+    ``cout`` of ``M + 1`` rows (else ``(0, 3)``) receives the correspondences ``(found, mx, my)`` of
+    the returned pose at the last width (those of its evaluation there), so that a later evaluation
+    at that pose can take them instead of searching the map again (:func:`_eval`, ``corr``)."""
     H = np.zeros((3, 3))
     g = np.zeros(3)
     Hn = np.zeros((3, 3))
@@ -560,6 +588,8 @@ def _gn(
     d = np.zeros(3)
     xn = np.zeros(3)
     nocorr = np.zeros((0, 3))
+    keep = cout.shape[0] == pts.shape[0] + 1
+    ctmp = np.empty((pts.shape[0] + 1 if keep else 0, 3))
     x = x.copy()
     iters = 0
     obj = 0.0
@@ -567,6 +597,9 @@ def _gn(
     n_in = 0
     for level in range(sigmas.shape[0]):
         inv2s2 = 0.5 / (sigmas[level] * sigmas[level])
+        last = level == sigmas.shape[0] - 1
+        c_at = cout if (keep and last) else nocorr
+        c_try = ctmp if (keep and last) else nocorr
         obj, ll, n_in = _objective(
             x,
             pts,
@@ -590,8 +623,9 @@ def _gn(
             True,
             H,
             g,
-            nocorr,
+            c_at,
             level == sigmas.shape[0] - 1,
+            -np.inf,
         )
         lam = 1e-4
         for _ in range(max_iter):
@@ -635,8 +669,9 @@ def _gn(
                 True,
                 Hn,
                 gn,
-                nocorr,
+                c_try,
                 level == sigmas.shape[0] - 1,
+                -np.inf,
             )
             if on >= obj:
                 small = sc * nt < 1e-4 and abs(sc * d[2]) < 1e-4
@@ -646,6 +681,11 @@ def _gn(
                 n_in = nin
                 H[:] = Hn
                 g[:] = gn
+                if keep and last:
+                    for b in range(pts.shape[0]):
+                        cout[b, 0] = ctmp[b, 0]
+                        cout[b, 1] = ctmp[b, 1]
+                        cout[b, 2] = ctmp[b, 2]
                 lam = max(lam * 0.3, 1e-7)
                 if small:
                     break
@@ -683,10 +723,12 @@ def _search(
     n_xy,
     xy_step,
     top,
+    cout,
 ):  # pragma: no cover - compiled
     """Wide match: the objective at the coarsest width on the lattice ``x0 + (i xy_step, j xy_step,
     k rot_step)``, ``|i|, |j| <= n_xy``, ``|k| <= n_rot``; Levenberg-Marquardt from the ``top`` best
-    lattice points.  Returns the best ``(pose, objective, loglik, inliers, evaluations)``."""
+    lattice points.  Returns the best ``(pose, objective, loglik, inliers, evaluations)``; ``cout``:
+    see :func:`_gn` (for the pose returned)."""
     H0 = np.zeros((0, 0))
     g0 = np.zeros(0)
     nocorr = np.zeros((0, 3))
@@ -726,6 +768,7 @@ def _search(
                     g0,
                     nocorr,
                     False,
+                    cval[top - 1],
                 )
                 evals += 1
                 if o > cval[top - 1]:
@@ -737,6 +780,7 @@ def _search(
                     cval[q] = o
                     cand[q] = xs
     max_step = 0.5 * sigmas[0] + xy_step
+    cq = np.empty((cout.shape[0], 3))
     bx = x0.copy()
     bo = -np.inf
     bl = 0.0
@@ -767,6 +811,7 @@ def _search(
             max_iter,
             max_step,
             0.1,
+            cq,
         )
         evals += it
         if obj > bo:
@@ -774,6 +819,10 @@ def _search(
             bx = x
             bl = ll
             bn = n_in
+            for b in range(cout.shape[0]):
+                cout[b, 0] = cq[b, 0]
+                cout[b, 1] = cq[b, 1]
+                cout[b, 2] = cq[b, 2]
     return bx, bo, bl, bn, evals
 
 
@@ -802,9 +851,11 @@ def _match(
     min_inliers,
     n_rot,
     rot_step,
+    cout,
 ):  # pragma: no cover - compiled
     """Scan match from ``x0``; if fewer than ``min_inliers`` beams agree, also from the best rotations
-    ``x0 + k rot_step``, ``|k| <= n_rot`` (:func:`_search`), keeping the better result."""
+    ``x0 + k rot_step``, ``|k| <= n_rot`` (:func:`_search`), keeping the better result; ``cout``: see
+    :func:`_gn` (for the pose returned)."""
     max_step = 0.5 * sigmas[0] + 0.05
     x, obj, ll, n_in, iters = _gn(
         x0,
@@ -829,9 +880,11 @@ def _match(
         max_iter,
         max_step,
         0.1,
+        cout,
     )
     if n_in >= min_inliers or n_rot <= 0:
         return x, ll, n_in, iters
+    c2 = np.empty((cout.shape[0], 3))
     x2, obj2, ll2, n2, it2 = _search(
         x0,
         pts,
@@ -858,9 +911,14 @@ def _match(
         0,
         0.0,
         2,
+        c2,
     )
     iters += it2
     if obj2 > obj:
+        for b in range(cout.shape[0]):
+            cout[b, 0] = c2[b, 0]
+            cout[b, 1] = c2[b, 1]
+            cout[b, 2] = c2[b, 2]
         return x2, ll2, n2, iters
     return x, ll, n_in, iters
 
@@ -1081,6 +1139,9 @@ def _propose_many(
         log_norm += -0.5 * math.log(2.0 * math.pi * v * v)
         floor[i] = 1e-12
     K = gh_u.shape[0]
+    # correspondences of each particle's match, reused by the Laplace approximation at the same pose
+    cmatch = np.empty((pts.shape[0] + 1, 3))
+    cread = cmatch[: pts.shape[0]]
     lat = np.empty((K, 3))
     lw = np.empty(K)
     lr = np.empty(K)
@@ -1127,6 +1188,7 @@ def _propose_many(
             n_xy_guide,
             xy_step_guide,
             3,
+            nocorr,
         )
         if ng >= min_inliers:
             _between(pred[guide], xg, corr_d)
@@ -1167,11 +1229,13 @@ def _propose_many(
                 min_inliers,
                 n_rot,
                 rot_step,
+                cmatch,
             )
             failed = n_in < min_inliers
         if not failed:
             # Laplace approximation at the match (likelihood width lsigma), then the Hermite nodes;
-            # its Hessian is taken with the normals ``nrm_cov`` (point to line where a wall is seen)
+            # its Hessian is taken with the normals ``nrm_cov`` (point to line where a wall is seen),
+            # from the correspondences the matcher found at that pose (the same map search)
             _objective(
                 x,
                 pts,
@@ -1195,8 +1259,9 @@ def _propose_many(
                 True,
                 Hm,
                 gv,
-                nocorr,
+                cread,
                 True,
+                -np.inf,
             )
             if not (_inv3(Hm, Sg) and _chol3(Sg, Lc)):
                 for i in range(3):
@@ -1230,6 +1295,7 @@ def _propose_many(
                     g0,
                     nocorr,
                     True,
+                    -np.inf,
                 )
                 lw[j] = o + log_norm
             lse = _hermite_moments(lat, lw, gh_u, gh_logw, Lc, gm, gc, lr)
@@ -1267,6 +1333,9 @@ def _propose_many(
                 g0,
                 nocorr,
                 True,
+                -np.inf,
+                1.0,
+                0.0,
             )
             out_logw[n] = wgain * gain * ll
         out_pose[n, 0] = xs[0]
@@ -1462,7 +1531,7 @@ def scan_log_likelihood(
         out[k], _ = _eval(
             x[k, 0], x[k, 1], x[k, 2], pts, nrm, maps.table, p, maps.tx0, maps.ty0, maps.bits, maps.inv_res,
             maps.resolution, maps.cells, 0.5 / sigma**2, ell_t, w_t, math.log(outlier), False, H, g, nocorr,
-            True,
+            True, -np.inf, 1.0, 0.0,
         )  # fmt: skip
     return out
 
@@ -1552,6 +1621,6 @@ def match_scan(
     x, ll, n_in, iters = _match(
         x0, pts, nrm, maps.table, p, maps.tx0, maps.ty0, maps.bits, maps.inv_res, maps.resolution, maps.cells,
         sigmas, ell_t, w_t, math.log(outlier), float(gain), x0.copy(), info, use_prior, int(iterations),
-        int(min_inliers), int(round(search_angle / (0.5 * astep))), 0.5 * astep,
+        int(min_inliers), int(round(search_angle / (0.5 * astep))), 0.5 * astep, np.zeros((0, 3)),
     )  # fmt: skip
     return x, float(ll), int(n_in), int(iters)
