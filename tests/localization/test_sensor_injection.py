@@ -121,6 +121,22 @@ def test_draw_shapes_fractions_and_determinism(scenario):
     modes, _ = inj.search(s.ranges, s.angles, s.max_range, np.zeros(3), np.random.default_rng(9))
     dxy = np.hypot(a[:, None, 0] - modes[None, :, 0], a[:, None, 1] - modes[None, :, 1]).min(axis=1)
     assert dxy.max() < 5 * inj.sigma_xy * math.sqrt(2)
+    # better_than: -inf keeps every mode (same draw as without it); above the best mode none is
+    # kept and every pose is uniform (in free space, mostly far from the modes)
+    c = inj.draw(
+        300, s.ranges, s.angles, s.max_range, np.zeros(3), np.random.default_rng(9), better_than=-np.inf
+    )
+    np.testing.assert_array_equal(a, c)
+    ll_true = inj.loglik(scenario.true[40], s.ranges, s.angles, s.max_range, np.zeros(3))
+    assert ll_true.shape == (1,)
+    _, ll = inj.search(s.ranges, s.angles, s.max_range, np.zeros(3), np.random.default_rng(9))
+    assert ll[0] >= ll_true[0] - 5.0  # the best mode explains the scan about as well as the truth
+    u = inj.draw(
+        300, s.ranges, s.angles, s.max_range, np.zeros(3), np.random.default_rng(9), better_than=ll[0]
+    )
+    assert scenario.view.is_free(u[:, :2]).all()
+    du = np.hypot(u[:, None, 0] - modes[None, :, 0], u[:, None, 1] - modes[None, :, 1]).min(axis=1)
+    assert np.mean(du < 0.5) < 0.3  # measured 0.11 (uniform draws near one of the 24 modes), 1.0 with them
     # no usable beam: all uniform
     none = inj.draw(
         50, np.full(10, 10.0), np.linspace(-1, 1, 10), 10.0, np.zeros(3), np.random.default_rng(0)

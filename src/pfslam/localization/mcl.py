@@ -346,6 +346,11 @@ class MCL:
         the proposal keeps support on all free space).
     inject_sigma : (sigma_xy, sigma_theta)
         ``"sensor"``: spread [m], [rad] of the injected particles around each mode.
+    inject_better : bool
+        ``"sensor"``: use only the modes that explain the scan better than the best particle of the
+        belief (smoothed likelihood); the rest of the injected particles are uniform.  A false alarm
+        (clutter, people) then does not copy a look-alike place into the particle set, while after a
+        kidnapping or a wrong convergence the true place fits better than the belief and is used.
     extra_noise : sequence of (fraction, sigma_xy, sigma_theta), optional
         Extra Gaussian noise added after the motion model to disjoint fractions of the particles at
         each update: a scale mixture that gives the motion model heavier tails than the Gaussian
@@ -397,6 +402,7 @@ class MCL:
         inject_max_range: float = 30.0,
         inject_uniform: float = 0.1,
         inject_sigma: tuple[float, float] = (0.1, math.radians(2.0)),
+        inject_better: bool = True,
         fit_ref: float | None = None,
         extra_noise: Iterable[tuple[float, float, float]] | None = None,
         odom_jump: float | None = 3.0,
@@ -513,6 +519,7 @@ class MCL:
         if injection not in ("uniform", "sensor"):
             raise ValueError(f"MCL: injection must be 'uniform' or 'sensor', got {injection!r}")
         self.injection = injection
+        self.inject_better = bool(inject_better)
         self.injector = None
         if injection == "sensor":
             from .sensor_injection import SensorInjector
@@ -930,7 +937,7 @@ class MCL:
             mask = np.zeros(n, dtype=bool)
             if n_inj == 0:
                 return np.ascontiguousarray(particles[idx]), mask, idx
-            rand = self._random_poses(n_inj, rng, scan)
+            rand = self._random_poses(n_inj, rng, scan, particles[int(np.argmax(w))])
             mask[n - n_inj :] = True
             parent = np.concatenate([idx, np.zeros(n_inj, dtype=np.int64)])
             return np.ascontiguousarray(np.concatenate([particles[idx], rand])), mask, parent
@@ -940,7 +947,7 @@ class MCL:
         if p_inject > 0:
             u_inj = rng.random(n_max)
             inj_mask = u_inj < p_inject
-            pool = self._random_poses(int(inj_mask.sum()), rng, scan)
+            pool = self._random_poses(int(inj_mask.sum()), rng, scan, particles[int(np.argmax(w))])
             (pkeys, poolkeys), nk = dense_bin_keys(particles, pool, bin_xy=k.bin_xy, bin_theta=k.bin_theta)
             rkeys = np.zeros(n_max, dtype=np.int64)
             rkeys[inj_mask] = poolkeys
@@ -987,13 +994,16 @@ class MCL:
             parent,
         )
 
-    def _random_poses(self, n: int, rng: np.random.Generator, scan) -> Array:
-        """The ``n`` random poses of augmented MCL: uniform (Table 8.3) or from the sensor proposal."""
+    def _random_poses(self, n: int, rng: np.random.Generator, scan, best: Array) -> Array:
+        """The ``n`` random poses of augmented MCL: uniform (Table 8.3) or from the sensor proposal,
+        whose modes must explain the scan better than the belief's best particle ``best (3,)``."""
         if self.injector is None or scan is None or n == 0:
             return uniform_free_poses(self.view, n, rng, cells=self._inject_cells)
         r = np.asarray(scan.ranges, dtype=np.float64)
         a = np.asarray(scan.angles, dtype=np.float64)
-        return self.injector.draw(n, r, a, float(scan.max_range), self._offset(scan), rng)
+        zmax, off = float(scan.max_range), self._offset(scan)
+        bar = float(self.injector.loglik(best, r, a, zmax, off)[0]) if self.inject_better else None
+        return self.injector.draw(n, r, a, zmax, off, rng, better_than=bar)
 
     # ------------------------------------------------------------------------------------- run
 

@@ -24,8 +24,12 @@ particles instead from a *dual* proposal ``q(x | z_t)`` proportional to the meas
    improves) on the full-resolution bilinear likelihood field of the smoothed (coarse) sensor model,
    with up to ``4 * beams`` beams; refined poses closer than 0.5 m and 10 deg to a better one are
    dropped (non-maximum suppression), leaving up to ``keep`` modes;
-4. each injected particle is, with probability ``uniform``, a uniform pose (defensive component), else
-   a mode chosen uniformly plus Gaussian noise ``(sigma_xy, sigma_xy, sigma_theta)``.
+4. modes that do not explain the scan better than the belief's best particle (same model and beams)
+   are dropped (``draw(better_than=...)``, ``MCL(inject_better=True)``): on a false alarm (people,
+   clutter) the belief is right and any other place that fits is a look-alike;
+5. each injected particle is, with probability ``uniform``, a uniform pose (defensive component), else
+   a mode chosen uniformly plus Gaussian noise ``(sigma_xy, sigma_xy, sigma_theta)``; with no mode
+   left every injected particle is uniform, as in Table 8.3.
 
 **What this changes in the filter, and why it is a sound mixture.**  Augmented MCL's random particles
 enter the resampled set with the same weight as the others: the set after resampling stands for the
@@ -50,8 +54,9 @@ here -- the mixture fraction ``p`` from the fit averages plays its role.
 
 Randomness: candidates and the injected draws come from the caller's ``numpy.random.Generator``; the
 kernels draw nothing (``docs/design.md``).  The table for a map costs ``(H/f + 2P) (W/f + 2P)`` float32
-(``f = cell / resolution``, ``P = max_range / cell``): 26 MB on Freiburg campus at the defaults; a
-search holds ``candidates`` poses (24 bytes each).
+(``f = cell / resolution``, ``P = max_range / cell``): 24 MB on Freiburg campus at the defaults
+(0.15 m cells, padded by 30 m); a search holds ``candidates`` poses (24 bytes each) and a few index
+arrays of the same length.  On campus one search of 10^6 candidates costs about 0.2 s of CPU.
 """
 
 from __future__ import annotations
@@ -185,7 +190,7 @@ class SensorInjector:
         sigma: float = 0.3,
         z_hit: float = 0.95,
         z_rand: float = 0.05,
-        candidates: int = 2_000_000,
+        candidates: int = 1_000_000,
         keep: int = 100,
         beams: int = 24,
         uniform: float = 0.1,
@@ -346,12 +351,7 @@ class SensorInjector:
         k = min(self.keep * 4, s.shape[0])
         best = np.argpartition(-s, k - 1)[:k] if k < s.shape[0] else np.arange(s.shape[0])
         # 2. hill climbing on the full-resolution likelihood field (robot poses)
-        ok = np.isfinite(r) & np.isfinite(a) & (r > 0) & (r < z_max)
-        idx = np.flatnonzero(ok)
-        if idx.shape[0] > 4 * self.n_beams:
-            sub = np.round(np.linspace(0, idx.shape[0] - 1, 4 * self.n_beams)).astype(np.int64)
-            idx = idx[np.unique(sub)]
-        rr, aa = np.ascontiguousarray(r[idx]), np.ascontiguousarray(a[idx])
+        rr, aa = self.refine_beams(r, a, z_max)
         poses, ll = self.refine(cand[best], rr, aa, z_max, off)
         # 3. non-maximum suppression (0.5 m, 10 deg bins), best first
         order = np.argsort(-ll, kind="stable")
@@ -367,6 +367,28 @@ class SensorInjector:
         _, first = np.unique(keys, axis=0, return_index=True)
         sel = np.sort(first)[: self.keep]
         return poses[sel], ll[sel]
+
+    def refine_beams(self, ranges: Array, angles: Array, z_max: float) -> tuple[Array, Array]:
+        """The beams of the refinement: up to ``4 * beams`` evenly spaced valid readings below
+        ``z_max``."""
+        r = np.asarray(ranges, dtype=np.float64)
+        a = np.asarray(angles, dtype=np.float64)
+        ok = np.isfinite(r) & np.isfinite(a) & (r > 0) & (r < z_max)
+        idx = np.flatnonzero(ok)
+        if idx.shape[0] > 4 * self.n_beams:
+            sub = np.round(np.linspace(0, idx.shape[0] - 1, 4 * self.n_beams)).astype(np.int64)
+            idx = idx[np.unique(sub)]
+        return np.ascontiguousarray(r[idx]), np.ascontiguousarray(a[idx])
+
+    def loglik(self, poses: Array, ranges: Array, angles: Array, z_max: float, offset: Array) -> Array:
+        """Log-likelihoods ``(N,)`` of robot poses ``(N, 3)`` as the modes are scored (the refinement
+        model and beams), e.g. of the current belief's best particle for ``draw(better_than=...)``."""
+        p = np.ascontiguousarray(np.asarray(poses, dtype=np.float64).reshape(-1, 3))
+        rr, aa = self.refine_beams(ranges, angles, z_max)
+        if rr.shape[0] == 0:
+            return np.zeros(p.shape[0])
+        off = np.ascontiguousarray(offset, dtype=np.float64)
+        return self.refine_weigher.loglik(p, off, rr, aa, z_max)
 
     def refine(
         self, poses: Array, ranges: Array, angles: Array, z_max: float, offset: Array
@@ -410,14 +432,25 @@ class SensorInjector:
         z_max: float,
         offset: Array,
         rng: np.random.Generator,
+        *,
+        better_than: float | None = None,
     ) -> Array:
         """``n`` injected robot poses ``(n, 3)``: a fraction ``uniform`` uniform over free space, the
-        rest around the modes of :meth:`search` (all uniform when no mode is found)."""
+        rest around the modes of :meth:`search` (all uniform when no mode is found).
+
+        ``better_than``: keep only the modes whose log-likelihood (:meth:`loglik`) exceeds this value,
+        normally that of the current belief's best particle: a place that explains the scan no better
+        than the belief already does is not evidence of a kidnapping (its posterior odds against the
+        belief are below the prior odds of one), so a false alarm -- a scan that fits badly because of
+        clutter or people -- injects uniform poses as Table 8.3 does, not copies of a look-alike place.
+        """
         if n < 0:
             raise ValueError(f"SensorInjector.draw: n must be >= 0, got {n}")
         if n == 0:
             return np.zeros((0, 3))
-        modes, _ = self.search(ranges, angles, z_max, offset, rng)
+        modes, ll = self.search(ranges, angles, z_max, offset, rng)
+        if better_than is not None:
+            modes = modes[ll > better_than]
         n_uni = n if modes.shape[0] == 0 else int(rng.binomial(n, self.uniform))
         out = np.empty((n, 3))
         if n_uni:
