@@ -779,7 +779,7 @@ def cmd_robot_info(args) -> dict:
 
     model = Init(truth.theta, truth.walls, truth.angles, truth.max_range)
     sf = MarginalScore(model)
-    rng = np.random.default_rng(8)
+    rng = np.random.default_rng(args.seed)
     st = sf.initial(args.N, rng)
     incs = []
     c0 = time.process_time()
@@ -789,13 +789,24 @@ def cmd_robot_info(args) -> dict:
     info = S.T @ S
     se5000 = np.sqrt(np.diag(np.linalg.inv(info)) * T / 5000.0)
     names = ["log a1", "log a2", "log a3", "log a4", "log sigma_hit", "eta_short", "eta_max", "eta_rand"]
+    # at the truth the increments are martingale differences with mean 0: a mean that differs from 0
+    # by many standard errors is the bias of the particle score at this N; its effect on the fixed point
+    # of the estimator is about  I^-1 * mean  (one Newton step from the truth, per-step information)
+    mean = S.mean(axis=0)
+    z = mean / (S.std(axis=0, ddof=1) / math.sqrt(T))
+    shift = np.linalg.solve(info / T, mean)
     out = {
         "T": T,
         "N": args.N,
         "names": names,
         "se_at_5000": se5000.tolist(),
+        "mean_increment": mean.tolist(),
+        "z_of_mean": z.tolist(),
+        "implied_fixed_point_shift": shift.tolist(),
         "cpu_s": time.process_time() - c0,
     }
+    print("z of the mean increment:", dict(zip(names, np.round(z, 2), strict=True)), flush=True)
+    print("implied shift of the fixed point:", dict(zip(names, np.round(shift, 3), strict=True)), flush=True)
     print(
         "observed-data SE after 5000 steps:", dict(zip(names, np.round(se5000, 3), strict=True)), flush=True
     )
@@ -826,13 +837,32 @@ def cmd_robot_cd(args) -> dict:
     return out
 
 
+class TwoPhaseStep:
+    """``PowerStep(gamma0, kappa, t0)`` until ``t_switch``, then ``g_s tau / (tau + t - t_switch)``.
+
+    A fast phase that gets from the starting values to the neighbourhood of the estimate, then a
+    ``1/t`` decay, the rate of an efficient recursive estimator, which shrinks the fluctuations of the
+    iterates around it (``t_switch = 0``: the plain power schedule).
+    """
+
+    def __init__(self, gamma0: float, kappa: float, t0: float, t_switch: int, tau: float) -> None:
+        self.power = PowerStep(gamma0, kappa, t0)
+        self.t_switch, self.tau = int(t_switch), float(tau)
+        self.g_switch = float(self.power(self.t_switch))
+
+    def __call__(self, t: int):
+        if self.t_switch <= 0 or t < self.t_switch:
+            return self.power(t)
+        return np.asarray(self.g_switch * self.tau / (self.tau + t - self.t_switch))
+
+
 def cmd_robot(args) -> dict:
     alpha = np.array([0.10, 0.02, 0.10, 0.02])
     sigma = 0.10
     z = np.array([0.80, 0.05, 0.05, 0.10])
     angles = np.linspace(-math.pi, math.pi, args.beams, endpoint=False)
     truth = RobotModel(RobotModel.pack(alpha, sigma, z), _room(), angles, 8.0)
-    us, zs, poses = _simulate_robot(args.T, truth, np.random.default_rng(7))
+    us, zs, poses = _simulate_robot(args.T, truth, np.random.default_rng(args.data_seed))
     z0 = z.copy()
     z0[1:] *= 2.0
     z0 /= z0.sum()
@@ -853,8 +883,9 @@ def cmd_robot(args) -> dict:
 
     t0 = time.perf_counter()
     res = recursive_mle(
-        Init(truth.with_theta(theta0)), theta0, us, zs, np.random.default_rng(8), N=args.N,
-        step=PowerStep(args.gain / args.t0, args.kappa, args.t0), direction="fisher", burn_in=args.burn_in,
+        Init(truth.with_theta(theta0)), theta0, us, zs, np.random.default_rng(args.filter_seed), N=args.N,
+        step=TwoPhaseStep(args.gain / args.t0, args.kappa, args.t0, args.switch, args.tau),
+        direction="fisher", burn_in=args.burn_in,
         max_step=args.max_step if args.max_step > 0 else None,
     )  # fmt: skip
     wall = time.perf_counter() - t0
@@ -884,6 +915,7 @@ def cmd_robot(args) -> dict:
     )
     out = {
         "T": args.T, "N": args.N, "beams": args.beams, "gain": args.gain, "kappa": args.kappa, "t0": args.t0,
+        "data_seed": args.data_seed, "filter_seed": args.filter_seed, "switch": args.switch, "tau": args.tau,
         "wall_s": wall, "names": names,
         "true": true_vec.tolist(), "start": path[0].tolist(), "estimate": est_vec.tolist(),
         "rel_error": rel.tolist(), "within_10pct": [bool(abs(r) <= 0.1) for r in rel],
@@ -1048,6 +1080,10 @@ def main(argv=None) -> int:
     )
     p.add_argument("--kappa", type=float, default=0.7)
     p.add_argument("--max-step", type=float, default=0.05, help="clip of each step component (0: none)")
+    p.add_argument("--data-seed", type=int, default=7, help="seed of the simulated trajectory and scans")
+    p.add_argument("--switch", type=int, default=0, help="step at which the schedule turns to 1/t (0: never)")
+    p.add_argument("--tau", type=float, default=300.0, help="time constant of the 1/t phase")
+    p.add_argument("--filter-seed", type=int, default=8, help="seed of the particle filter")
     p.add_argument("--tag", default="", help="write marginal_robot<tag>.json")
     p = sub.add_parser("robot-cd", help="complete-data MLE of alpha over seeds (identifiability)")
     p.add_argument("--T", type=int, default=5000)
@@ -1058,6 +1094,8 @@ def main(argv=None) -> int:
     p = sub.add_parser("robot-info", help="observed-data information of the robot parameters")
     p.add_argument("--T", type=int, default=1000)
     p.add_argument("--N", type=int, default=200)
+    p.add_argument("--seed", type=int, default=8, help="seed of the filter (the data are always seed 7)")
+    p.add_argument("--tag", default="", help="write marginal_robot-info<tag>.json")
     sub.add_parser("plot-score")
     args = ap.parse_args(argv)
     if args.cmd == "plot-score":
@@ -1082,7 +1120,7 @@ def main(argv=None) -> int:
     res["total_wall_s"] = round(time.perf_counter() - t0, 1)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    tag = getattr(args, "tag", "") if args.cmd in ("filters", "robot") else ""
+    tag = getattr(args, "tag", "") if args.cmd in ("filters", "robot", "robot-info") else ""
     (out / f"marginal_{args.cmd}{tag}.json").write_text(json.dumps(res, indent=1))
     return 0
 
