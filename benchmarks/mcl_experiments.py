@@ -195,16 +195,19 @@ def make_filter(
     *,
     preset: str = "pfslam",
     laser_offset=(0.0, 0.0, 0.0),
+    injection: str = "uniform",
     **overrides,
 ) -> MCL:
     """The filter of every experiment (``laser_offset=None``: each scan's own offset, as in the
-    simulated logs; the semi-real logs give laser poses, so there the robot frame is the laser frame)."""
+    simulated logs; the semi-real logs give laser poses, so there the robot frame is the laser frame;
+    ``injection``: augmented MCL's recovery particles, uniform or sensor-based)."""
     view = MapView.from_grid(grid, occupied_thresh=OCC_THRESH, free_thresh=FREE_THRESH)
     if preset == "textbook":
         kw = dict(TEXTBOOK)
         kw.update(overrides)
         sensor = LikelihoodFieldModel(sigma_hit=TEXTBOOK_SIGMA, z_hit=0.95, z_rand=0.05, max_range=max_range)
-        return MCL(view, OdometryMotionModel(TEXTBOOK_ALPHA), sensor, laser_offset=laser_offset, **kw)
+        motion = OdometryMotionModel(TEXTBOOK_ALPHA)
+        return MCL(view, motion, sensor, laser_offset=laser_offset, injection=injection, **kw)
     kw = dict(TRACKING)
     kw.update(overrides)
     sensor = LikelihoodFieldModel(sigma_hit=SIGMA_HIT, z_hit=0.95, z_rand=0.05, max_range=max_range)
@@ -215,6 +218,7 @@ def make_filter(
         sensor,
         coarse_sensor_model=coarse,
         laser_offset=laser_offset,
+        injection=injection,
         **kw,
     )
 
@@ -250,6 +254,26 @@ def rebased(
 def scored_mask(idx: np.ndarray, score_every: int) -> np.ndarray:
     """Which keyframes ``idx`` are scored: the odd ones (``score_every = 2``) or all (``1``)."""
     return (idx % score_every) == score_every - 1
+
+
+def kidnap_splices(seed: int, ref: np.ndarray, starts: int, warmup: int, need: int):
+    """The seeded kidnappings of the protocol: yields ``(i, s, kid, j)`` for jump ``i``.
+
+    The robot is tracked from keyframe ``s`` up to ``kid - 1`` (``warmup`` updates), then the log
+    continues from keyframe ``j``, at least 10 m from ``kid - 1`` with ``need`` keyframes left.
+    Jumps without such a keyframe are skipped; the draws are the same whichever jumps a caller uses.
+    """
+    rng0 = np.random.default_rng(seed)
+    K = len(ref)
+    for i in range(starts):
+        s = int(rng0.integers(0, K - warmup))
+        kid = s + warmup
+        far = np.flatnonzero(
+            (np.hypot(*(ref[:, :2] - ref[kid - 1, :2]).T) >= 10.0) & (np.arange(K) <= K - need)
+        )
+        if far.size == 0:
+            continue
+        yield i, s, kid, int(far[rng0.integers(0, far.size)])
 
 
 def converged_at(
@@ -291,8 +315,7 @@ def run_tracking(
     injection: str = "uniform",
 ) -> dict:
     """Tracking from the first reference pose (``keep``, if given, receives the estimated poses)."""
-    inj = {} if injection == "uniform" else {"injection": injection}
-    mcl = make_filter(grid, scans[0].max_range, preset=preset, **inj)
+    mcl = make_filter(grid, scans[0].max_range, preset=preset, injection=injection)
     rng = np.random.default_rng(seed)
     cpu: list[float] = []
     last = [time.thread_time()]
@@ -406,18 +429,15 @@ def run_global(
     long-term fit average at the first converged estimate to the median fit at the reference poses of
     the even (map) keyframes (``MCL.fit_ref``); ``False`` gives the plain Table 8.3 average."""
     kld = KLDConfig(n_min=500, n_max=n_max, err=KLD_ERR, z=2.326)
-    inj = {} if injection == "uniform" else {"injection": injection}
-    mcl = make_filter(grid, scans[0].max_range, kld=kld, laser_offset=laser_offset)
     fit_ref = None
     if use_fit_ref:
         # expected fit at the true pose, from the scans the map was built from (even keyframes)
         even = np.arange(0, len(scans), 2)
-        fit_ref = mcl.reference_fit([scans[k] for k in even], ref[even])
-        mcl = make_filter(
-            grid, scans[0].max_range, kld=kld, laser_offset=laser_offset, fit_ref=fit_ref, **inj
-        )
-    elif inj:
-        mcl = make_filter(grid, scans[0].max_range, kld=kld, laser_offset=laser_offset, **inj)
+        probe = make_filter(grid, scans[0].max_range, kld=kld, laser_offset=laser_offset)
+        fit_ref = probe.reference_fit([scans[k] for k in even], ref[even])
+    mcl = make_filter(
+        grid, scans[0].max_range, kld=kld, laser_offset=laser_offset, fit_ref=fit_ref, injection=injection
+    )
     rng0 = np.random.default_rng(seed)
     K = len(scans)
     starts_k = rng0.integers(0, K - max_updates, size=starts)
@@ -502,27 +522,16 @@ def run_kidnap(
     """Kidnapped robot, ``starts`` seeded jumps (``subset = (a, b)``: only jumps ``a .. b-1``, the
     seeded draws of the others are still made so that every jump is the one of the full run)."""
     kld = KLDConfig(n_min=500, n_max=n_max, err=KLD_ERR, z=2.326)
-    inj = {} if injection == "uniform" else {"injection": injection}
-    mcl = make_filter(grid, scans[0].max_range, kld=kld, laser_offset=laser_offset, **inj)
-    rng0 = np.random.default_rng(seed)
-    K = len(scans)
+    mcl = make_filter(grid, scans[0].max_range, kld=kld, laser_offset=laser_offset, injection=injection)
     need = window + hold
     a, b = subset if subset is not None else (0, starts)
     results = []
     cpu: list[float] = []
     t0 = time.perf_counter()
-    for i in range(starts):
-        rng = np.random.default_rng([seed, i])
-        s = int(rng0.integers(0, K - warmup))
-        kid = s + warmup
-        far = np.flatnonzero(
-            (np.hypot(*(ref[:, :2] - ref[kid - 1, :2]).T) >= 10.0) & (np.arange(K) <= K - need)
-        )
-        if far.size == 0:
-            continue
-        j = int(far[rng0.integers(0, far.size)])
+    for i, s, kid, j in kidnap_splices(seed, ref, starts, warmup, need):
         if not a <= i < b:
             continue
+        rng = np.random.default_rng([seed, i])
         st = mcl.init_pose(ref[s], (0.01, 0.01, 0.003), rng)
         for k in range(s, kid):
             st, est = mcl.step(st, scans[k], odom_of(scans[k], odom), rng)
@@ -666,21 +675,13 @@ def kidnap_snapshots(
     """Particles of kidnapping number ``jump`` of :func:`run_kidnap` (the same seeded draws) after
     ``at`` updates past the jump, with their position errors."""
     kld = KLDConfig(n_min=500, n_max=n_max, err=KLD_ERR, z=2.326)
-    inj = {} if injection == "uniform" else {"injection": injection}
-    mcl = make_filter(grid, scans[0].max_range, kld=kld, **inj)
-    rng0 = np.random.default_rng(seed)
-    K = len(scans)
+    mcl = make_filter(grid, scans[0].max_range, kld=kld, injection=injection)
     need = max(at) + 1
-    for i in range(jump + 1):
-        rng = np.random.default_rng([seed, i])
-        s = int(rng0.integers(0, K - warmup))
-        kid = s + warmup
-        far = np.flatnonzero(
-            (np.hypot(*(ref[:, :2] - ref[kid - 1, :2]).T) >= 10.0) & (np.arange(K) <= K - window - hold)
-        )
-        if far.size == 0:
-            continue
-        j = int(far[rng0.integers(0, far.size)])
+    chosen = [c for c in kidnap_splices(seed, ref, jump + 1, warmup, window + hold) if c[0] == jump]
+    if not chosen:
+        raise ValueError(f"kidnapping {jump} has no keyframe 10 m away; pick another --subset")
+    _, s, kid, j = chosen[0]
+    rng = np.random.default_rng([seed, jump])
     st = mcl.init_pose(ref[s], (0.01, 0.01, 0.003), rng)
     for k in range(s, kid):
         st, _ = mcl.step(st, scans[k], odom_of(scans[k], odom), rng)

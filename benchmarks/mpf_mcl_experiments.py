@@ -135,21 +135,11 @@ def run_kidnap(site, scans, ref, grid, seed, kind, starts, hold, warmup, window,
     """The kidnap protocol of ``mcl_experiments.run_kidnap`` (same seeds and splices) for any filter."""
     kld = KLDConfig(n_min=500, n_max=n_max, err=mx.KLD_ERR, z=2.326)
     f = make(kind, grid, scans[0].max_range, 2000, kld=kld)
-    rng0 = np.random.default_rng(seed)
-    K = len(scans)
     need = window + hold
     results = []
     w0, c0 = time.perf_counter(), time.thread_time()
-    for i in range(starts):
+    for i, s, kid, j in mx.kidnap_splices(seed, ref, starts, warmup, need):
         rng = np.random.default_rng([seed, i])
-        s = int(rng0.integers(0, K - warmup))
-        kid = s + warmup
-        far = np.flatnonzero(
-            (np.hypot(*(ref[:, :2] - ref[kid - 1, :2]).T) >= 10.0) & (np.arange(K) <= K - need)
-        )
-        if far.size == 0:
-            continue
-        j = int(far[rng0.integers(0, far.size)])
         st = f.init_pose(ref[s], (0.01, 0.01, 0.003), rng)
         for k in range(s, kid):
             st, _ = f.step(st, scans[k], scans[k].laser_pose, rng)

@@ -307,9 +307,13 @@ def run(args) -> int:
                 **common,
             )
         else:
-            inj = {} if args.injection == "uniform" else {"injection": args.injection}
             mcl = MCL(
-                grid, OdometryMotionModel(alpha), fine, extra_noise=[list(c) for c in extra], **common, **inj
+                grid,
+                OdometryMotionModel(alpha),
+                fine,
+                extra_noise=[list(c) for c in extra],
+                injection=args.injection,
+                **common,
             )
     except ValueError as exc:
         raise InputError(str(exc)) from exc
