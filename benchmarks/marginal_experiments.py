@@ -642,6 +642,13 @@ class RobotModel:
             g = self.motion.grad_log_prob_alpha(new, old, u) * alpha
         return np.concatenate([g, np.zeros(g.shape[:-1] + (4,))], axis=-1)
 
+    def transition_score_sums(self, new, old, u, logw_old, beta):
+        """The fused pairwise sums of MarginalScore (OdometryMotionModel.score_sums_pairs)."""
+        alpha = self.unpack()[0]
+        jac = np.zeros((4, beta.shape[1]))
+        jac[np.arange(4), np.arange(4)] = alpha  # d alpha / d log alpha; the sensor parameters: 0
+        return self.motion.score_sums_pairs(new, old, u, logw_old, beta, jac)
+
     def grad_log_likelihood(self, particles, z):
         _, s, zz = self.unpack()
         g = self.beam.grad_log_likelihood(self.expected(particles), z)  # (N, 5)

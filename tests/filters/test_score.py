@@ -189,3 +189,39 @@ def test_score_errors(ar1_data):
         recursive_mle(m, m.theta, None, y, np.random.default_rng(0), N=10, direction="bfgs")
     with pytest.raises(ValueError, match="kappa"):
         PowerStep(1.0, kappa=2.0)
+
+
+class _FusedAR1:
+    """LinearGaussianAR1 with the optional fused ``transition_score_sums`` hook (dense numpy)."""
+
+    def __init__(self, m, bad_shape=False):
+        self.m, self.bad_shape = m, bad_shape
+
+    def __getattr__(self, k):
+        return getattr(self.m, k)
+
+    def transition_score_sums(self, new, old, control, logw_old, beta):
+        a = self.m.log_transition(new[:, None], old[None, :], control) + logw_old[None, :]
+        log_pred = np.logaddexp.reduce(a, axis=1)
+        om = np.exp(a - log_pred[:, None])
+        G = self.m.grad_log_transition(new[:, None], old[None, :], control)
+        ubar = np.einsum("ij,ijp->ip", om, G + beta[None])
+        return (log_pred[:-1] if self.bad_shape else log_pred), ubar
+
+
+def test_marginal_score_fused_hook_gives_the_same_score(ar1_data):
+    """A model's fused pairwise sums replace the blocked ones: same score, same weights."""
+    m, y = ar1_data
+    out = []
+    for model in (m, _FusedAR1(m)):
+        rng = np.random.default_rng(4)
+        sf = MarginalScore(model)
+        states = list(sf.run(sf.initial(60, rng), None, y[:20], rng))
+        out.append(states[-1])
+    np.testing.assert_allclose(out[1].score, out[0].score, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(out[1].logw, out[0].logw, rtol=1e-10, atol=1e-12)
+    assert np.abs(out[0].score).max() > 0.1  # not a trivially zero score
+    rng = np.random.default_rng(4)
+    sf = MarginalScore(_FusedAR1(m, bad_shape=True))
+    with pytest.raises(ValueError, match="transition_score_sums"):
+        sf.step(sf.initial(10, rng), None, y[0], rng)

@@ -402,6 +402,29 @@ def test_odometry_log_prob_pairs_equals_broadcast(name):
         m.log_prob_pairs(new[:, None], old, u)
 
 
+@pytest.mark.parametrize("name", list(ODO_CONTROLS))
+def test_odometry_score_sums_pairs_equals_dense_sums(name):
+    """The fused pass equals the log-sum-exp and the omega-weighted sums of the dense pairs."""
+    u = ODO_CONTROLS[name]
+    m = OdometryMotionModel((0.05, 0.02, 0.03, 0.02), min_var=1e-4)
+    rng = np.random.default_rng(12)
+    old = rng.normal(size=(31, 3)) * np.array([0.3, 0.3, 2.0])
+    new = m.sample(old[rng.integers(31, size=19)], u, rng)
+    logw = rng.normal(size=31) - 5.0  # unnormalized: log_pred carries the offset
+    beta = rng.normal(size=(31, 6))
+    jac = rng.normal(size=(4, 6))
+    lp, g = m.log_prob_pairs(new, old, u, grad=True)
+    a = lp + logw[None, :]
+    ref_pred = np.logaddexp.reduce(a, axis=1)
+    om = np.exp(a - ref_pred[:, None])
+    ref_ubar = np.einsum("ij,ijp->ip", om, g @ jac + beta[None])
+    log_pred, ubar = m.score_sums_pairs(new, old, u, logw, beta, jac)
+    np.testing.assert_allclose(log_pred, ref_pred, rtol=1e-12, atol=1e-10)
+    np.testing.assert_allclose(ubar, ref_ubar, rtol=1e-9, atol=1e-10 * np.abs(ref_ubar).max())
+    with pytest.raises(ValueError, match="score_sums_pairs"):
+        m.score_sums_pairs(new, old, u, logw[:-1], beta, jac)
+
+
 # --------------------------------------------------------------------------------------------
 # velocity model
 

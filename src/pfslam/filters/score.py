@@ -42,6 +42,10 @@ observed information ``hess_log_transition -> (..., P, P)``, ``hess_log_likeliho
 ``hess_log_initial -> (N, P, P)``.  The transition kernel must provide ``log_pdf_pairs`` (all
 kernels of :mod:`pfslam.filters.kernels_n2` do).  The proposal may depend on ``theta``: it is not
 differentiated (the particles are importance samples from whatever proposal was used).
+Optionally, ``transition_score_sums(new (N, d), old (M, d), control, logw_old (M,), beta (M, P))
+-> (log_pred (N,), ubar (N, P))`` computes the two pairwise sums of :class:`MarginalScore` (see
+``_pairs``) in one fused pass; it is used when present and no Hessians are carried (e.g.
+:meth:`~pfslam.models.OdometryMotionModel.score_sums_pairs`).
 
 :class:`LinearGaussianAR1` is a reference model with analytic gradients and Hessians and an exact
 Kalman log-likelihood.
@@ -283,6 +287,19 @@ class MarginalScore(_ScoreBase):
         x, prev, f = s.particles, s.prev, s.transition
         n, m, P = x.shape[0], prev.shape[0], self.P
         lw = s.prev_logw
+        fused = getattr(model, "transition_score_sums", None)
+        if fused is not None and not self.hessian:
+            log_pred, ubar = fused(x, prev, control, lw, beta)
+            log_pred = np.asarray(log_pred, dtype=np.float64)
+            ubar = np.asarray(ubar, dtype=np.float64)
+            if log_pred.shape != (n,) or ubar.shape != (n, P):
+                raise ValueError(
+                    f"transition_score_sums returned {log_pred.shape} and {ubar.shape}, "
+                    f"expected {(n,)} and {(n, P)}"
+                )
+            if not np.isfinite(log_pred).all():
+                raise ValueError("MarginalScore: a particle has zero predictive density under every ancestor")
+            return log_pred, ubar, None
         per_row = m * (P * P if self.hessian else P) * 8 * 3
         nb = max(1, self.block_bytes // max(per_row, 1))
         log_pred = np.empty(n)

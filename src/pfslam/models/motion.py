@@ -690,6 +690,61 @@ class OdometryMotionModel:
         )
         return (logp, g) if grad else logp
 
+    def score_sums_pairs(
+        self, new: ArrayLike, old: ArrayLike, u: Any, logw_old: ArrayLike, beta: ArrayLike, jac: ArrayLike
+    ) -> tuple[Array, Array]:
+        """The pairwise sums of the marginal score filter, fused into one numba pass.
+
+        With ``om_ij = W_j p(new_i | old_j, u) / sum_k W_k p(new_i | old_k, u)`` (``W = exp(logw_old)``)
+        this returns the predictive log densities ``log sum_j W_j p(new_i | old_j, u)`` and
+        ``ubar_i = sum_j om_ij (d log p(new_i | old_j, u) / d alpha @ jac + beta_j)``: what
+        :class:`~pfslam.filters.score.MarginalScore` computes from :meth:`log_prob_pairs`, without
+        the ``(N, M)`` and ``(N, M, P)`` temporaries.  ``jac`` maps the gradient with respect to
+        ``alpha`` to the estimator's parameters (e.g. ``diag(alpha)`` for ``log alpha``, padded with
+        zero columns for parameters the motion does not depend on).
+
+        Parameters
+        ----------
+        new : array_like, shape (N, 3)
+        old : array_like, shape (M, 3)
+        u : control
+        logw_old : array_like, shape (M,)
+            Log weights of ``old`` (normalized or not: ``log_pred`` then carries the same offset).
+        beta : array_like, shape (M, P)
+            Derivative weights of ``old``.
+        jac : array_like, shape (4, P)
+            ``d alpha / d parameters``.
+
+        Returns
+        -------
+        log_pred : ndarray, shape (N,)
+        ubar : ndarray, shape (N, P)
+        """
+        a = _as_pose_array(new, "new")
+        b = _as_pose_array(old, "old")
+        if a.ndim != 2 or b.ndim != 2:
+            raise ValueError(
+                f"score_sums_pairs: new and old must be (N, 3) and (M, 3), got {a.shape}, {b.shape}"
+            )
+        m = b.shape[0]
+        lw = np.ascontiguousarray(logw_old, dtype=np.float64)
+        be = np.ascontiguousarray(beta, dtype=np.float64)
+        J = np.ascontiguousarray(jac, dtype=np.float64)
+        if lw.shape != (m,) or be.ndim != 2 or be.shape[0] != m or J.shape != (4, be.shape[1]):
+            raise ValueError(
+                f"score_sums_pairs: expected logw_old ({m},), beta ({m}, P) and jac (4, P), "
+                f"got {lw.shape}, {be.shape}, {J.shape}"
+            )
+        d = self.decompose(u)
+        feat = self.features(d)
+        var = feat @ np.asarray(self.alpha, dtype=np.float64) + self.min_var
+        log_pred = np.empty(a.shape[0])
+        ubar = np.empty((a.shape[0], be.shape[1]))
+        _odometry_score_sums_kernel(
+            np.ascontiguousarray(a), np.ascontiguousarray(b), d, var, feat, lw, be, J, log_pred, ubar
+        )
+        return log_pred, ubar
+
     def grad_log_prob_alpha(self, new: ArrayLike, old: ArrayLike, u: Any) -> Array:
         """Gradient of :meth:`log_prob` with respect to ``alpha``.
 
@@ -719,48 +774,104 @@ class OdometryMotionModel:
 
 
 @njit(cache=True)
+def _pair_term(nx, ny, nt, ox, oy, ot, c, s, d, var, lv, feat, want_grad, g):  # pragma: no cover - compiled
+    """``log p(new | old, u)`` of one pair (see ``log_prob``); its alpha-gradient into ``g (4,)``."""
+    dx = nx - ox
+    dy = ny - oy
+    hx = c * dx + s * dy
+    hy = -s * dx + c * dy
+    ht = _wrap(nt - ot)
+    th = math.hypot(hx, hy)
+    r1h = math.atan2(hy, hx)
+    r2h = ht - r1h
+    ea0 = _wrap(r1h - d[0])
+    ea1 = th - d[1]
+    ea2 = _wrap(r2h - d[2])
+    eb0 = _wrap(r1h + math.pi - d[0])
+    eb1 = -th - d[1]
+    eb2 = _wrap(r2h - math.pi - d[2])
+    ta = -0.5 * (_LOG_2PI + lv[0] + ea0 * ea0 / var[0])
+    tb = -0.5 * (_LOG_2PI + lv[0] + eb0 * eb0 / var[0])
+    ta += -0.5 * (_LOG_2PI + lv[1] + ea1 * ea1 / var[1])
+    tb += -0.5 * (_LOG_2PI + lv[1] + eb1 * eb1 / var[1])
+    ta += -0.5 * (_LOG_2PI + lv[2] + ea2 * ea2 / var[2])
+    tb += -0.5 * (_LOG_2PI + lv[2] + eb2 * eb2 / var[2])
+    hi = max(ta, tb)
+    lse = hi + math.log1p(math.exp(min(ta, tb) - hi))
+    if want_grad:
+        wa = math.exp(ta - lse)
+        wb = math.exp(tb - lse)
+        dv0 = wa * 0.5 * (ea0 * ea0 / var[0] - 1.0) / var[0] + wb * 0.5 * (eb0 * eb0 / var[0] - 1.0) / var[0]
+        dv1 = wa * 0.5 * (ea1 * ea1 / var[1] - 1.0) / var[1] + wb * 0.5 * (eb1 * eb1 / var[1] - 1.0) / var[1]
+        dv2 = wa * 0.5 * (ea2 * ea2 / var[2] - 1.0) / var[2] + wb * 0.5 * (eb2 * eb2 / var[2] - 1.0) / var[2]
+        for q in range(4):
+            g[q] = dv0 * feat[0, q] + dv1 * feat[1, q] + dv2 * feat[2, q]
+    return lse - math.log(max(th, _JAC_FLOOR))
+
+
+@njit(cache=True)
 def _odometry_pairs_kernel(new, old, d, var, feat, want_grad, logp, grad):  # pragma: no cover - compiled
     """``logp[i, j] = log p(new_i | old_j, u)`` and its alpha-gradient (see ``log_prob``)."""
     n, m = new.shape[0], old.shape[0]
     lv = np.log(var)
     cs = np.cos(old[:, 2])
     sn = np.sin(old[:, 2])
-    ea = np.empty(3)
-    eb = np.empty(3)
+    g = np.zeros(4)
     for i in range(n):
         for j in range(m):
-            dx = new[i, 0] - old[j, 0]
-            dy = new[i, 1] - old[j, 1]
-            hx = cs[j] * dx + sn[j] * dy
-            hy = -sn[j] * dx + cs[j] * dy
-            ht = _wrap(new[i, 2] - old[j, 2])
-            th = math.hypot(hx, hy)
-            r1h = math.atan2(hy, hx)
-            r2h = ht - r1h
-            ea[0] = _wrap(r1h - d[0])
-            ea[1] = th - d[1]
-            ea[2] = _wrap(r2h - d[2])
-            eb[0] = _wrap(r1h + math.pi - d[0])
-            eb[1] = -th - d[1]
-            eb[2] = _wrap(r2h - math.pi - d[2])
-            ta = 0.0
-            tb = 0.0
-            for k in range(3):
-                ta += -0.5 * (_LOG_2PI + lv[k] + ea[k] * ea[k] / var[k])
-                tb += -0.5 * (_LOG_2PI + lv[k] + eb[k] * eb[k] / var[k])
-            hi = max(ta, tb)
-            lse = hi + math.log1p(math.exp(min(ta, tb) - hi))
-            logp[i, j] = lse - math.log(max(th, _JAC_FLOOR))
+            logp[i, j] = _pair_term(
+                new[i, 0], new[i, 1], new[i, 2], old[j, 0], old[j, 1], old[j, 2], cs[j], sn[j],
+                d, var, lv, feat, want_grad, g,
+            )  # fmt: skip
             if want_grad:
-                wa = math.exp(ta - lse)
-                wb = math.exp(tb - lse)
                 for q in range(4):
-                    acc = 0.0
-                    for k in range(3):
-                        dv = wa * 0.5 * (ea[k] * ea[k] / var[k] - 1.0) / var[k]
-                        dv += wb * 0.5 * (eb[k] * eb[k] / var[k] - 1.0) / var[k]
-                        acc += dv * feat[k, q]
-                    grad[i, j, q] = acc
+                    grad[i, j, q] = g[q]
+
+
+@njit(cache=True)
+def _odometry_score_sums_kernel(new, old, d, var, feat, logw_old, beta, jac, log_pred, ubar):  # noqa: E501  # pragma: no cover
+    """Row sums of the marginal score: ``log_pred[i]`` and ``ubar[i] = sum_j om_ij (g_ij jac + beta_j)``.
+
+    ``om_ij = W_j p(new_i | old_j) / sum_k W_k p(new_i | old_k)``, ``g_ij`` the alpha-gradient of
+    ``log p(new_i | old_j)``; one pass over the pairs, nothing of size ``(N, M)`` stored.
+    """
+    n, m = new.shape[0], old.shape[0]
+    P = beta.shape[1]
+    lv = np.log(var)
+    cs = np.cos(old[:, 2])
+    sn = np.sin(old[:, 2])
+    a = np.empty(m)
+    G = np.empty((m, 4))
+    g = np.zeros(4)
+    for i in range(n):
+        mx = -np.inf
+        for j in range(m):
+            v = logw_old[j] + _pair_term(
+                new[i, 0], new[i, 1], new[i, 2], old[j, 0], old[j, 1], old[j, 2], cs[j], sn[j],
+                d, var, lv, feat, True, g,
+            )  # fmt: skip
+            a[j] = v
+            for q in range(4):
+                G[j, q] = g[q]
+            if v > mx:
+                mx = v
+        for p in range(P):
+            ubar[i, p] = 0.0
+        if not math.isfinite(mx):
+            log_pred[i] = mx
+            continue
+        S = 0.0
+        for j in range(m):
+            e = math.exp(a[j] - mx)
+            S += e
+            for p in range(P):
+                acc = beta[j, p]
+                for q in range(4):
+                    acc += G[j, q] * jac[q, p]
+                ubar[i, p] += e * acc
+        for p in range(P):
+            ubar[i, p] /= S
+        log_pred[i] = mx + math.log(S)
 
 
 # --------------------------------------------------------------------------------------------
