@@ -763,6 +763,13 @@ def complete_data_alpha_mle(us: list, poses: np.ndarray, alpha0: np.ndarray) -> 
     return np.exp(r.x), np.sqrt(np.diag(np.linalg.inv(0.5 * (H + H.T))))
 
 
+def _pilot(size: int):
+    """``--pilot SIZE``: the pilot-fitted defensive proposal on (x, y, theta), or None for 0."""
+    from pfslam.filters.pilot import PilotProposal
+
+    return PilotProposal(size=int(size), angular=(2,)) if size > 0 else None
+
+
 def cmd_robot_info(args) -> dict:
     """Observed-data information about theta from the scans: the empirical Fisher information.
 
@@ -777,7 +784,7 @@ def cmd_robot_info(args) -> dict:
     z = np.array([0.80, 0.05, 0.05, 0.10])
     angles = np.linspace(-math.pi, math.pi, 36, endpoint=False)
     truth = RobotModel(RobotModel.pack(alpha, 0.10, z), _room(), angles, 8.0)
-    us, zs, poses = _simulate_robot(5000, truth, np.random.default_rng(7))
+    us, zs, poses = _simulate_robot(5000, truth, np.random.default_rng(args.data_seed))
     T = args.T
 
     class Init(RobotModel):
@@ -785,7 +792,7 @@ def cmd_robot_info(args) -> dict:
             return poses[0] + rng.normal(size=(N, 3)) * np.array([0.05, 0.05, 0.02])
 
     model = Init(truth.theta, truth.walls, truth.angles, truth.max_range)
-    sf = MarginalScore(model)
+    sf = MarginalScore(model, pilot=_pilot(args.pilot))
     rng = np.random.default_rng(args.seed)
     st = sf.initial(args.N, rng)
     incs = []
@@ -805,6 +812,8 @@ def cmd_robot_info(args) -> dict:
     out = {
         "T": T,
         "N": args.N,
+        "pilot": args.pilot,
+        "data_seed": args.data_seed,
         "names": names,
         "se_at_5000": se5000.tolist(),
         "mean_increment": mean.tolist(),
@@ -892,7 +901,7 @@ def cmd_robot(args) -> dict:
     res = recursive_mle(
         Init(truth.with_theta(theta0)), theta0, us, zs, np.random.default_rng(args.filter_seed), N=args.N,
         step=TwoPhaseStep(args.gain / args.t0, args.kappa, args.t0, args.switch, args.tau),
-        direction="fisher", burn_in=args.burn_in,
+        direction="fisher", burn_in=args.burn_in, pilot=_pilot(args.pilot),
         max_step=args.max_step if args.max_step > 0 else None,
     )  # fmt: skip
     wall = time.perf_counter() - t0
@@ -923,6 +932,7 @@ def cmd_robot(args) -> dict:
     out = {
         "T": args.T, "N": args.N, "beams": args.beams, "gain": args.gain, "kappa": args.kappa, "t0": args.t0,
         "data_seed": args.data_seed, "filter_seed": args.filter_seed, "switch": args.switch, "tau": args.tau,
+        "pilot": args.pilot,
         "wall_s": wall, "names": names,
         "true": true_vec.tolist(), "start": path[0].tolist(), "estimate": est_vec.tolist(),
         "rel_error": rel.tolist(), "within_10pct": [bool(abs(r) <= 0.1) for r in rel],
@@ -1091,6 +1101,7 @@ def main(argv=None) -> int:
     p.add_argument("--switch", type=int, default=0, help="step at which the schedule turns to 1/t (0: never)")
     p.add_argument("--tau", type=float, default=300.0, help="time constant of the 1/t phase")
     p.add_argument("--filter-seed", type=int, default=8, help="seed of the particle filter")
+    p.add_argument("--pilot", type=int, default=0, help="pilot size of the defensive proposal (0: none)")
     p.add_argument("--tag", default="", help="write marginal_robot<tag>.json")
     p = sub.add_parser("robot-cd", help="complete-data MLE of alpha over seeds (identifiability)")
     p.add_argument("--T", type=int, default=5000)
@@ -1101,7 +1112,9 @@ def main(argv=None) -> int:
     p = sub.add_parser("robot-info", help="observed-data information of the robot parameters")
     p.add_argument("--T", type=int, default=1000)
     p.add_argument("--N", type=int, default=200)
-    p.add_argument("--seed", type=int, default=8, help="seed of the filter (the data are always seed 7)")
+    p.add_argument("--seed", type=int, default=8, help="seed of the filter")
+    p.add_argument("--data-seed", type=int, default=7, help="seed of the simulated trajectory and scans")
+    p.add_argument("--pilot", type=int, default=0, help="pilot size of the defensive proposal (0: none)")
     p.add_argument("--tag", default="", help="write marginal_robot-info<tag>.json")
     sub.add_parser("plot-score")
     args = ap.parse_args(argv)

@@ -64,6 +64,7 @@ from numpy.typing import ArrayLike, NDArray
 from .kalman import KalmanFilter
 from .kernels_n2 import GaussianKernel, callable_log_kernel_sum
 from .particle import FilterHistory, ParticleState, summarize
+from .pilot import DefensiveMixture, PilotProposal
 from .resampling import Resampler, get_resampler
 from .weights import log_normalize
 
@@ -308,6 +309,10 @@ class MarginalParticleFilter:
         Draws the mixture components (``(W, N, rng) -> indices``).
     n_particles : int, optional
         Number of new particles per step (default: as many as before).
+    pilot : PilotProposal, optional
+        Draw from a defensive mixture of the transition and a Gaussian fitted to a pilot
+        bootstrap step (:mod:`pfslam.filters.pilot`) at the steps where the model gives no
+        proposal of its own; not with ``auxiliary``.
 
     Notes
     -----
@@ -325,6 +330,7 @@ class MarginalParticleFilter:
         marginal: bool = True,
         resampler: str | Resampler = "systematic",
         n_particles: int | None = None,
+        pilot: PilotProposal | None = None,
     ) -> None:
         for name in ("transition", "log_likelihood"):
             if not callable(getattr(model, name, None)):
@@ -346,6 +352,14 @@ class MarginalParticleFilter:
         self.marginal = bool(marginal)
         self.resampler = get_resampler(resampler)
         self.n_particles = None if n_particles is None else int(n_particles)
+        if pilot is not None:
+            if not isinstance(pilot, PilotProposal):
+                raise TypeError(
+                    f"MarginalParticleFilter: pilot must be a PilotProposal, got {type(pilot).__name__}"
+                )
+            if self.auxiliary:
+                raise ValueError("MarginalParticleFilter: pilot cannot be combined with auxiliary=True")
+        self.pilot = pilot
 
     # -- construction ---------------------------------------------------------------------
 
@@ -396,6 +410,11 @@ class MarginalParticleFilter:
         if has_obs and self.auxiliary:
             aux = _finite_logw(model.log_aux(prev, control, observation), m, "log_aux")
             log_lam, _ = log_normalize(_sum_minus(prev_lw, -aux))
+        if has_obs and self.pilot is not None and q is f:  # only where the model has no proposal
+            fitted = self.pilot.fit(
+                f, prev_lw, lambda p: model.log_likelihood(p, observation), self.resampler, n, rng
+            )
+            q = f if fitted is None else fitted
         idx = np.asarray(self.resampler(np.exp(log_lam), n, rng), dtype=np.int64)
         if idx.shape != (n,):
             raise ValueError(f"resampler returned shape {idx.shape}, expected ({n},)")
@@ -440,7 +459,10 @@ class MarginalParticleFilter:
                     lp = f.log_sum(x, s.prev_logw, method=_kernel_method(f, self.method), rtol=self.rtol)
                 else:
                     lp = _finite_logw(log_pred, n, "log_pred")
-                lq = q.log_sum(x, s.log_lam, method=_kernel_method(q, self.method), rtol=self.rtol)
+                if isinstance(q, DefensiveMixture):  # lambda = W: the mixture's sum is log_pred's
+                    lq = q.log_mixture(x, lp)
+                else:
+                    lq = q.log_sum(x, s.log_lam, method=_kernel_method(q, self.method), rtol=self.rtol)
                 logw, log_incr = marginal_log_weights(lg, lp, lq)
         else:
             corr = np.zeros(n) if same else f.log_pdf(x, idx) - q.log_pdf(x, idx)

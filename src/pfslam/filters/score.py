@@ -64,6 +64,7 @@ from numpy.typing import ArrayLike, NDArray
 from .kernels_n2 import GaussianKernel
 from .marginal import MarginalParticleFilter
 from .particle import ParticleState
+from .pilot import PilotProposal
 from .resampling import Resampler
 
 Array = NDArray[np.float64]
@@ -185,6 +186,7 @@ class _ScoreBase:
         method: str = "exact",
         rtol: float = 1e-4,
         marginal: bool = True,
+        pilot: PilotProposal | None = None,
     ) -> None:
         for name in ("grad_log_transition", "grad_log_likelihood"):
             if not callable(getattr(model, name, None)):
@@ -197,7 +199,8 @@ class _ScoreBase:
         self.model = model
         self.hessian = bool(hessian)
         self.mpf = MarginalParticleFilter(
-            model, auxiliary=auxiliary, method=method, rtol=rtol, resampler=resampler, marginal=marginal
+            model, auxiliary=auxiliary, method=method, rtol=rtol, resampler=resampler, marginal=marginal,
+            pilot=pilot,
         )
 
     def initial_state(self, particles: ArrayLike, *, model: Any = None) -> ScoreState:
@@ -256,7 +259,7 @@ class MarginalScore(_ScoreBase):
         Marginal-filter model with the gradients of the module notes.
     hessian : bool, default False
         Carry the second-order weights and estimate the observed information (needs Hessians).
-    auxiliary, resampler, method, rtol
+    auxiliary, resampler, method, rtol, pilot
         As :class:`~pfslam.filters.marginal.MarginalParticleFilter` (``method`` applies to the
         proposal mixture only; the predictive sums come from the pairwise matrix).
     block_bytes : int, default 2**24
