@@ -669,27 +669,37 @@ def _room() -> np.ndarray:
     return np.asarray(segs, dtype=np.float64)
 
 
-def _simulate_robot(T: int, truth: RobotModel, rng: np.random.Generator, scans: bool = True):
+# the free part of the room for the simulated robot: inside the outer walls by 0.8 m, outside the
+# keep-out zones (x0, y0, x1, y1: the inner wall and the boxes, inflated by 0.4 m)
+_SAFE_LO, _SAFE_HI = np.array([0.8, 0.8]), np.array([9.2, 7.2])
+_KEEP_OUT = np.array([[3.6, 5.1, 4.4, 8.0], [6.6, 1.6, 8.4, 3.4], [1.6, 1.1, 3.0, 2.8]])
+
+
+def _unsafe(p) -> bool:
+    k = _KEEP_OUT
+    inside = (k[:, 0] < p[0]) & (p[0] < k[:, 2]) & (k[:, 1] < p[1]) & (p[1] < k[:, 3])
+    return bool(np.any(p[:2] < _SAFE_LO) or np.any(p[:2] > _SAFE_HI) or inside.any())
+
+
+def _simulate_robot(
+    T: int, truth: RobotModel, rng: np.random.Generator, scans: bool = True, motion_design: str = "smooth"
+):
     """Controls (measured increments) and scans; true poses from the motion model.
 
     ``scans=False`` skips the scans (``zs`` empty; the poses then differ from those of the same
-    seed with scans, which draw from the same ``rng``).
+    seed with scans, which draw from the same ``rng``).  ``motion_design``: ``"smooth"`` (every
+    step turns and translates a little; the design of sessions 1-3) or ``"patrol"``
+    (:func:`_simulate_patrol`: straight segments and turns on the spot).
     """
+    if motion_design == "patrol":
+        return _simulate_patrol(T, truth, rng, scans)
+    if motion_design != "smooth":
+        raise ValueError(f"motion_design must be 'smooth' or 'patrol', got {motion_design!r}")
     from pfslam.geometry import wrap_angle
 
-    safe_lo, safe_hi = np.array([0.8, 0.8]), np.array([9.2, 7.2])
+    safe_lo, safe_hi = _SAFE_LO, _SAFE_HI
     waypoints = [np.array([1.5, 4.0]), np.array([6.0, 5.8]), np.array([8.8, 5.0]), np.array([4.5, 1.2])]
-    # keep-out zones (x0, y0, x1, y1): the inner wall and the boxes, inflated by 0.4 m
-    keep_out = np.array([[3.6, 5.1, 4.4, 8.0], [6.6, 1.6, 8.4, 3.4], [1.6, 1.1, 3.0, 2.8]])
-
-    def unsafe(p):
-        inside = (
-            (keep_out[:, 0] < p[0])
-            & (p[0] < keep_out[:, 2])
-            & (keep_out[:, 1] < p[1])
-            & (p[1] < keep_out[:, 3])
-        )
-        return bool(np.any(p[:2] < safe_lo) or np.any(p[:2] > safe_hi) or inside.any())
+    unsafe = _unsafe
 
     pose = np.array([1.5, 4.0, 0.0])
     motion, beam = truth.motion, truth.beam
@@ -712,6 +722,67 @@ def _simulate_robot(T: int, truth: RobotModel, rng: np.random.Generator, scans: 
             # would enter a wall or obstacle: pick another goal and turn on the spot towards it
             # (a pure rotation, whose translation noise is still drawn from the model)
             goal = waypoints[rng.integers(len(waypoints))] + rng.normal(size=2) * 0.2
+            d = goal - pose[:2]
+            head = wrap_angle(math.atan2(d[1], d[0]) - pose[2])
+            u = np.array([0.0, 0.0, float(np.clip(head, -0.8, 0.8))])
+            new = motion.sample(pose[None], u, rng)[0]
+        pose = new
+        if scans:
+            zs.append(beam.sample(truth.expected(pose[None])[0], rng))
+        us.append(u)
+        poses.append(pose.copy())
+    return us, zs, np.array(poses)
+
+
+def _simulate_patrol(T: int, truth: RobotModel, rng: np.random.Generator, scans: bool = True):
+    """A differential-drive patrol: straight segments to random goals, turns on the spot between.
+
+    Segments of 1-3 steps of 0.1-0.4 m (heading held towards the goal with small corrections:
+    rot1, rot2 ~ 0.3 x heading error + N(0, 0.03^2)), then turns on the spot of up to 0.8 rad a step
+    until the heading error is below 0.2 rad; a new goal (uniform over the free part of the room)
+    when the goal is within 1 m or a step would enter a wall or obstacle.  About a quarter of the
+    steps are turns (23-29 % on data seeds 3-13).  Why this design: the odometry noise variances
+    are linear in alpha with features (rot1^2, trans^2, rot2^2), so a parameter is identified by
+    the steps in which its term dominates its variance: a1 (rot2 on turns) and a4 (translation on
+    turns) by turns, a2 (rotation on straight steps) and a3 (translation) by straight steps.  With
+    the poses known,
+    the relative standard errors of the alpha MLE after 5000 steps are 3.4 / 1.9 / 2.4 / 4.1 %
+    here (20 seeds), against 2.1 / 3.1 / 3.3 / 5.2 % in the smooth design, where a4 (translation
+    noise per rad^2 of turning) is never the dominant term (``robot-cd --motion-design``).
+    """
+    from pfslam.geometry import wrap_angle
+
+    lo, hi, unsafe = _SAFE_LO, _SAFE_HI, _unsafe
+
+    def new_goal():
+        while True:
+            g = rng.uniform(lo + 0.3, hi - 0.3)
+            if not unsafe(np.array([g[0], g[1], 0.0])):
+                return g
+
+    pose = np.array([1.5, 4.0, 0.0])
+    motion, beam = truth.motion, truth.beam
+    us, zs, poses = [], [], [pose.copy()]
+    goal, left = new_goal(), 0  # left: straight steps left in the current segment
+    for _ in range(T):
+        d = goal - pose[:2]
+        if np.hypot(*d) < 1.0:
+            goal = new_goal()
+            d = goal - pose[:2]
+        head = wrap_angle(math.atan2(d[1], d[0]) - pose[2])
+        if left == 0 and abs(head) < 0.2:
+            left = int(rng.integers(1, 4))
+        if left > 0:
+            rot1 = 0.3 * head + rng.normal() * 0.03
+            rot2 = 0.3 * head + rng.normal() * 0.03
+            trans = float(rng.uniform(0.1, 0.4))
+            u = np.array([trans * math.cos(rot1), trans * math.sin(rot1), wrap_angle(rot1 + rot2)])
+            left -= 1
+        else:
+            u = np.array([0.0, 0.0, float(np.clip(head + rng.normal() * 0.1, -0.8, 0.8))])
+        new = motion.sample(pose[None], u, rng)[0]
+        if unsafe(new):  # would enter a wall or obstacle: stay, pick another goal, turn next
+            goal, left = new_goal(), 0
             d = goal - pose[:2]
             head = wrap_angle(math.atan2(d[1], d[0]) - pose[2])
             u = np.array([0.0, 0.0, float(np.clip(head, -0.8, 0.8))])
@@ -784,7 +855,9 @@ def cmd_robot_info(args) -> dict:
     z = np.array([0.80, 0.05, 0.05, 0.10])
     angles = np.linspace(-math.pi, math.pi, 36, endpoint=False)
     truth = RobotModel(RobotModel.pack(alpha, 0.10, z), _room(), angles, 8.0)
-    us, zs, poses = _simulate_robot(5000, truth, np.random.default_rng(args.data_seed))
+    us, zs, poses = _simulate_robot(
+        5000, truth, np.random.default_rng(args.data_seed), motion_design=args.motion_design
+    )
     T = args.T
 
     class Init(RobotModel):
@@ -813,6 +886,7 @@ def cmd_robot_info(args) -> dict:
         "T": T,
         "N": args.N,
         "pilot": args.pilot,
+        "motion_design": args.motion_design,
         "data_seed": args.data_seed,
         "names": names,
         "se_at_5000": se5000.tolist(),
@@ -837,14 +911,17 @@ def cmd_robot_cd(args) -> dict:
     truth = RobotModel(RobotModel.pack(alpha, 0.10, z), _room(), angles, 8.0)
     rel, ses = [], []
     for seed in range(args.seeds):
-        us, _, poses = _simulate_robot(args.T, truth, np.random.default_rng(1000 + seed), scans=False)
+        us, _, poses = _simulate_robot(
+            args.T, truth, np.random.default_rng(1000 + seed), scans=False, motion_design=args.motion_design
+        )
         a_hat, se = complete_data_alpha_mle(us, poses, alpha)
         rel.append(a_hat / alpha - 1.0)
         ses.append(se)
         print(f"seed {seed}: rel error {np.round(rel[-1], 3)}  rel SE {np.round(se, 3)}", flush=True)
     rel_a, se_a = np.array(rel), np.array(ses)
     out = {
-        "T": args.T, "seeds": args.seeds, "rel_error": rel_a.tolist(), "rel_se": se_a.tolist(),
+        "T": args.T, "seeds": args.seeds, "motion_design": args.motion_design,
+        "rel_error": rel_a.tolist(), "rel_se": se_a.tolist(), "mean_rel_se": se_a.mean(axis=0).tolist(),
         "mean_rel_error": rel_a.mean(axis=0).tolist(), "sd_rel_error": rel_a.std(axis=0, ddof=1).tolist(),
         "frac_within_10pct": (np.abs(rel_a) <= 0.1).mean(axis=0).tolist(),
     }  # fmt: skip
@@ -878,7 +955,9 @@ def cmd_robot(args) -> dict:
     z = np.array([0.80, 0.05, 0.05, 0.10])
     angles = np.linspace(-math.pi, math.pi, args.beams, endpoint=False)
     truth = RobotModel(RobotModel.pack(alpha, sigma, z), _room(), angles, 8.0)
-    us, zs, poses = _simulate_robot(args.T, truth, np.random.default_rng(args.data_seed))
+    us, zs, poses = _simulate_robot(
+        args.T, truth, np.random.default_rng(args.data_seed), motion_design=args.motion_design
+    )
     z0 = z.copy()
     z0[1:] *= 2.0
     z0 /= z0.sum()
@@ -932,7 +1011,7 @@ def cmd_robot(args) -> dict:
     out = {
         "T": args.T, "N": args.N, "beams": args.beams, "gain": args.gain, "kappa": args.kappa, "t0": args.t0,
         "data_seed": args.data_seed, "filter_seed": args.filter_seed, "switch": args.switch, "tau": args.tau,
-        "pilot": args.pilot,
+        "pilot": args.pilot, "motion_design": args.motion_design,
         "wall_s": wall, "names": names,
         "true": true_vec.tolist(), "start": path[0].tolist(), "estimate": est_vec.tolist(),
         "rel_error": rel.tolist(), "within_10pct": [bool(abs(r) <= 0.1) for r in rel],
@@ -1102,10 +1181,12 @@ def main(argv=None) -> int:
     p.add_argument("--tau", type=float, default=300.0, help="time constant of the 1/t phase")
     p.add_argument("--filter-seed", type=int, default=8, help="seed of the particle filter")
     p.add_argument("--pilot", type=int, default=0, help="pilot size of the defensive proposal (0: none)")
+    p.add_argument("--motion-design", default="smooth", choices=["smooth", "patrol"])
     p.add_argument("--tag", default="", help="write marginal_robot<tag>.json")
     p = sub.add_parser("robot-cd", help="complete-data MLE of alpha over seeds (identifiability)")
     p.add_argument("--T", type=int, default=5000)
     p.add_argument("--seeds", type=int, default=20)
+    p.add_argument("--motion-design", default="smooth", choices=["smooth", "patrol"])
     p = sub.add_parser("semireal", help="beam model learned on the first half of a semi-real log")
     p.add_argument("--sites", nargs="+", default=["intel"])
     p.add_argument("--data", default=None, help="data root (default: PFSLAM_DATA or ../shared/datasets)")
@@ -1116,6 +1197,7 @@ def main(argv=None) -> int:
     p.add_argument("--data-seed", type=int, default=7, help="seed of the simulated trajectory and scans")
     p.add_argument("--pilot", type=int, default=0, help="pilot size of the defensive proposal (0: none)")
     p.add_argument("--tag", default="", help="write marginal_robot-info<tag>.json")
+    p.add_argument("--motion-design", default="smooth", choices=["smooth", "patrol"])
     sub.add_parser("plot-score")
     args = ap.parse_args(argv)
     if args.cmd == "plot-score":
