@@ -681,6 +681,16 @@ def _unsafe(p) -> bool:
     return bool(np.any(p[:2] < _SAFE_LO) or np.any(p[:2] > _SAFE_HI) or inside.any())
 
 
+def _spot_turn(pose, goal, motion, rng):
+    """A turn on the spot towards ``goal`` (at most 0.8 rad) and the true pose it leads to."""
+    from pfslam.geometry import wrap_angle
+
+    d = goal - pose[:2]
+    head = wrap_angle(math.atan2(d[1], d[0]) - pose[2])
+    u = np.array([0.0, 0.0, float(np.clip(head, -0.8, 0.8))])
+    return u, motion.sample(pose[None], u, rng)[0]
+
+
 def _simulate_robot(
     T: int, truth: RobotModel, rng: np.random.Generator, scans: bool = True, motion_design: str = "smooth"
 ):
@@ -691,10 +701,10 @@ def _simulate_robot(
     step turns and translates a little; the design of sessions 1-3) or ``"patrol"``
     (:func:`_simulate_patrol`: straight segments and turns on the spot).
     """
-    if motion_design == "patrol":
-        return _simulate_patrol(T, truth, rng, scans)
+    if motion_design in ("patrol", "patrol-short"):
+        return _simulate_patrol(T, truth, rng, scans, short=motion_design == "patrol-short")
     if motion_design != "smooth":
-        raise ValueError(f"motion_design must be 'smooth' or 'patrol', got {motion_design!r}")
+        raise ValueError(f"motion_design must be 'smooth', 'patrol' or 'patrol-short', got {motion_design!r}")
     from pfslam.geometry import wrap_angle
 
     safe_lo, safe_hi = _SAFE_LO, _SAFE_HI
@@ -722,10 +732,7 @@ def _simulate_robot(
             # would enter a wall or obstacle: pick another goal and turn on the spot towards it
             # (a pure rotation, whose translation noise is still drawn from the model)
             goal = waypoints[rng.integers(len(waypoints))] + rng.normal(size=2) * 0.2
-            d = goal - pose[:2]
-            head = wrap_angle(math.atan2(d[1], d[0]) - pose[2])
-            u = np.array([0.0, 0.0, float(np.clip(head, -0.8, 0.8))])
-            new = motion.sample(pose[None], u, rng)[0]
+            u, new = _spot_turn(pose, goal, motion, rng)
         pose = new
         if scans:
             zs.append(beam.sample(truth.expected(pose[None])[0], rng))
@@ -734,8 +741,14 @@ def _simulate_robot(
     return us, zs, np.array(poses)
 
 
-def _simulate_patrol(T: int, truth: RobotModel, rng: np.random.Generator, scans: bool = True):
+def _simulate_patrol(
+    T: int, truth: RobotModel, rng: np.random.Generator, scans: bool = True, short: bool = False
+):
     """A differential-drive patrol: straight segments to random goals, turns on the spot between.
+
+    ``short=True`` (design ``"patrol-short"``): segments of 1-2 steps and turns of at most 0.4 rad a
+    step, so about a third of the steps are turns and a4 (identified by the turns) is pinned
+    tighter: complete-data standard errors 3.1 / 2.0 / 2.5 / 3.4 % (10 seeds).
 
     Segments of 1-3 steps of 0.1-0.4 m (heading held towards the goal with small corrections:
     rot1, rot2 ~ 0.3 x heading error + N(0, 0.03^2)), then turns on the spot of up to 0.8 rad a step
@@ -771,7 +784,7 @@ def _simulate_patrol(T: int, truth: RobotModel, rng: np.random.Generator, scans:
             d = goal - pose[:2]
         head = wrap_angle(math.atan2(d[1], d[0]) - pose[2])
         if left == 0 and abs(head) < 0.2:
-            left = int(rng.integers(1, 4))
+            left = int(rng.integers(1, 3 if short else 4))
         if left > 0:
             rot1 = 0.3 * head + rng.normal() * 0.03
             rot2 = 0.3 * head + rng.normal() * 0.03
@@ -779,14 +792,12 @@ def _simulate_patrol(T: int, truth: RobotModel, rng: np.random.Generator, scans:
             u = np.array([trans * math.cos(rot1), trans * math.sin(rot1), wrap_angle(rot1 + rot2)])
             left -= 1
         else:
-            u = np.array([0.0, 0.0, float(np.clip(head + rng.normal() * 0.1, -0.8, 0.8))])
+            turn_max = 0.4 if short else 0.8
+            u = np.array([0.0, 0.0, float(np.clip(head + rng.normal() * 0.1, -turn_max, turn_max))])
         new = motion.sample(pose[None], u, rng)[0]
         if unsafe(new):  # would enter a wall or obstacle: stay, pick another goal, turn next
             goal, left = new_goal(), 0
-            d = goal - pose[:2]
-            head = wrap_angle(math.atan2(d[1], d[0]) - pose[2])
-            u = np.array([0.0, 0.0, float(np.clip(head, -0.8, 0.8))])
-            new = motion.sample(pose[None], u, rng)[0]
+            u, new = _spot_turn(pose, goal, motion, rng)
         pose = new
         if scans:
             zs.append(beam.sample(truth.expected(pose[None])[0], rng))
@@ -981,6 +992,7 @@ def cmd_robot(args) -> dict:
         Init(truth.with_theta(theta0)), theta0, us, zs, np.random.default_rng(args.filter_seed), N=args.N,
         step=TwoPhaseStep(args.gain / args.t0, args.kappa, args.t0, args.switch, args.tau),
         direction="fisher", burn_in=args.burn_in, pilot=_pilot(args.pilot),
+        average_from=args.average_from if args.average_from > 0 else None,
         max_step=args.max_step if args.max_step > 0 else None,
     )  # fmt: skip
     wall = time.perf_counter() - t0
@@ -1001,7 +1013,7 @@ def cmd_robot(args) -> dict:
 
     true_vec = np.concatenate([alpha, [sigma], z])
     est_vec = natural(res.theta)
-    avg_vec = natural(res.theta_avg)  # Polyak-Ruppert average of the second half (in theta space)
+    avg_vec = natural(res.theta_avg)  # Polyak-Ruppert average from --average-from (in theta space)
     names = ["a1", "a2", "a3", "a4", "sigma_hit", "z_hit", "z_short", "z_max", "z_rand"]
     rel = (est_vec - true_vec) / true_vec
     rel_avg = (avg_vec - true_vec) / true_vec
@@ -1011,7 +1023,7 @@ def cmd_robot(args) -> dict:
     out = {
         "T": args.T, "N": args.N, "beams": args.beams, "gain": args.gain, "kappa": args.kappa, "t0": args.t0,
         "data_seed": args.data_seed, "filter_seed": args.filter_seed, "switch": args.switch, "tau": args.tau,
-        "pilot": args.pilot, "motion_design": args.motion_design,
+        "pilot": args.pilot, "motion_design": args.motion_design, "average_from": args.average_from,
         "wall_s": wall, "names": names,
         "true": true_vec.tolist(), "start": path[0].tolist(), "estimate": est_vec.tolist(),
         "rel_error": rel.tolist(), "within_10pct": [bool(abs(r) <= 0.1) for r in rel],
@@ -1181,12 +1193,13 @@ def main(argv=None) -> int:
     p.add_argument("--tau", type=float, default=300.0, help="time constant of the 1/t phase")
     p.add_argument("--filter-seed", type=int, default=8, help="seed of the particle filter")
     p.add_argument("--pilot", type=int, default=3200, help="pilot size of the defensive proposal (0: none)")
-    p.add_argument("--motion-design", default="patrol", choices=["smooth", "patrol"])
+    p.add_argument("--average-from", type=int, default=0, help="first step of the Polyak average (0: T/2)")
+    p.add_argument("--motion-design", default="patrol", choices=["smooth", "patrol", "patrol-short"])
     p.add_argument("--tag", default="", help="write marginal_robot<tag>.json")
     p = sub.add_parser("robot-cd", help="complete-data MLE of alpha over seeds (identifiability)")
     p.add_argument("--T", type=int, default=5000)
     p.add_argument("--seeds", type=int, default=20)
-    p.add_argument("--motion-design", default="patrol", choices=["smooth", "patrol"])
+    p.add_argument("--motion-design", default="patrol", choices=["smooth", "patrol", "patrol-short"])
     p = sub.add_parser("semireal", help="beam model learned on the first half of a semi-real log")
     p.add_argument("--sites", nargs="+", default=["intel"])
     p.add_argument("--data", default=None, help="data root (default: PFSLAM_DATA or ../shared/datasets)")
@@ -1197,7 +1210,7 @@ def main(argv=None) -> int:
     p.add_argument("--data-seed", type=int, default=7, help="seed of the simulated trajectory and scans")
     p.add_argument("--pilot", type=int, default=0, help="pilot size of the defensive proposal (0: none)")
     p.add_argument("--tag", default="", help="write marginal_robot-info<tag>.json")
-    p.add_argument("--motion-design", default="patrol", choices=["smooth", "patrol"])
+    p.add_argument("--motion-design", default="patrol", choices=["smooth", "patrol", "patrol-short"])
     sub.add_parser("plot-score")
     args = ap.parse_args(argv)
     if args.cmd == "plot-score":
