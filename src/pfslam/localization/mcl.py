@@ -528,11 +528,12 @@ class MCL:
             # model if it is one, else the sensor model if it is one, else sigma 0.3 m
             fp = field_params_of(coarse_sensor_model) if coarse_sensor_model is not None else None
             fp = fp or field_params_of(sensor_model) or FieldParams(sigma_hit=0.3)
-            refine = (
-                self.coarse_weigher
-                if isinstance(self.coarse_weigher, FieldWeigher)
-                else (self.weigher if isinstance(self.weigher, FieldWeigher) else FieldWeigher(self.view, fp))
-            )
+            if isinstance(self.coarse_weigher, FieldWeigher):
+                refine = self.coarse_weigher
+            elif isinstance(self.weigher, FieldWeigher):
+                refine = self.weigher
+            else:
+                refine = FieldWeigher(self.view, fp)
             self.injector = SensorInjector(
                 self.view,
                 refine,

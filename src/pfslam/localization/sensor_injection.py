@@ -146,6 +146,16 @@ def min_pool_distance(distance: NDArray, factor: int) -> NDArray[np.float32]:
 # ---------------------------------------------------------------------------------------- injector
 
 
+def _even_valid_beams(ranges, angles, limit: float, count: int) -> tuple[Array, Array]:
+    """Up to ``count`` evenly spaced valid readings (finite, ``0 < r < limit``): ranges, angles."""
+    r = np.asarray(ranges, dtype=np.float64)
+    a = np.asarray(angles, dtype=np.float64)
+    idx = np.flatnonzero(np.isfinite(r) & np.isfinite(a) & (r > 0) & (r < limit))
+    if idx.shape[0] > count:
+        idx = idx[np.unique(np.round(np.linspace(0, idx.shape[0] - 1, count)).astype(np.int64))]
+    return np.ascontiguousarray(r[idx]), np.ascontiguousarray(a[idx])
+
+
 class SensorInjector:
     """Draws augmented-MCL random particles from poses that explain the current scan (module notes).
 
@@ -281,13 +291,7 @@ class SensorInjector:
     def score_beams(self, ranges: Array, angles: Array, z_max: float) -> tuple[Array, Array]:
         """The beams of the candidate score: up to ``beams`` evenly spaced valid readings below
         ``min(max_range, z_max)``."""
-        r = np.asarray(ranges, dtype=np.float64)
-        a = np.asarray(angles, dtype=np.float64)
-        ok = np.isfinite(r) & np.isfinite(a) & (r > 0) & (r < min(self.max_range, z_max))
-        idx = np.flatnonzero(ok)
-        if idx.shape[0] > self.n_beams:
-            idx = idx[np.unique(np.round(np.linspace(0, idx.shape[0] - 1, self.n_beams)).astype(np.int64))]
-        return np.ascontiguousarray(r[idx]), np.ascontiguousarray(a[idx])
+        return _even_valid_beams(ranges, angles, min(self.max_range, z_max), self.n_beams)
 
     def score(self, laser_poses: Array, ranges: Array, angles: Array, z_max: float) -> Array:
         """Candidate scores ``(N,)`` of laser poses ``(N, 3)`` for the beams given (all are used;
@@ -371,14 +375,7 @@ class SensorInjector:
     def refine_beams(self, ranges: Array, angles: Array, z_max: float) -> tuple[Array, Array]:
         """The beams of the refinement: up to ``4 * beams`` evenly spaced valid readings below
         ``z_max``."""
-        r = np.asarray(ranges, dtype=np.float64)
-        a = np.asarray(angles, dtype=np.float64)
-        ok = np.isfinite(r) & np.isfinite(a) & (r > 0) & (r < z_max)
-        idx = np.flatnonzero(ok)
-        if idx.shape[0] > 4 * self.n_beams:
-            sub = np.round(np.linspace(0, idx.shape[0] - 1, 4 * self.n_beams)).astype(np.int64)
-            idx = idx[np.unique(sub)]
-        return np.ascontiguousarray(r[idx]), np.ascontiguousarray(a[idx])
+        return _even_valid_beams(ranges, angles, z_max, 4 * self.n_beams)
 
     def loglik(self, poses: Array, ranges: Array, angles: Array, z_max: float, offset: Array) -> Array:
         """Log-likelihoods ``(N,)`` of robot poses ``(N, 3)`` as the modes are scored (the refinement

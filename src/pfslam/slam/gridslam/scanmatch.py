@@ -682,10 +682,7 @@ def _gn(
                 H[:] = Hn
                 g[:] = gn
                 if keep and last:
-                    for b in range(pts.shape[0]):
-                        cout[b, 0] = ctmp[b, 0]
-                        cout[b, 1] = ctmp[b, 1]
-                        cout[b, 2] = ctmp[b, 2]
+                    cout[: pts.shape[0]] = ctmp[: pts.shape[0]]
                 lam = max(lam * 0.3, 1e-7)
                 if small:
                     break
@@ -819,10 +816,7 @@ def _search(
             bx = x
             bl = ll
             bn = n_in
-            for b in range(cout.shape[0]):
-                cout[b, 0] = cq[b, 0]
-                cout[b, 1] = cq[b, 1]
-                cout[b, 2] = cq[b, 2]
+            cout[:] = cq
     return bx, bo, bl, bn, evals
 
 
@@ -915,10 +909,7 @@ def _match(
     )
     iters += it2
     if obj2 > obj:
-        for b in range(cout.shape[0]):
-            cout[b, 0] = c2[b, 0]
-            cout[b, 1] = c2[b, 1]
-            cout[b, 2] = c2[b, 2]
+        cout[:] = c2
         return x2, ll2, n2, iters
     return x, ll, n_in, iters
 
