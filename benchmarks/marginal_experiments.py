@@ -37,7 +37,6 @@ from numba import njit
 
 from pfslam.filters import AuxiliaryParticleFilter, ParticleFilter, ParticleState
 from pfslam.filters.kernels_n2 import (
-    CallableKernel,
     GaussianKernel,
     ScalarGaussianKernel,
     quantize_variances,
@@ -562,13 +561,6 @@ def _is_pairs(new, old) -> bool:
     return np.ndim(new) == 3 and np.shape(new)[1] == 1 and np.ndim(old) == 3 and np.shape(old)[0] == 1
 
 
-def _odometry_log_prob(mm, new, old, u):
-    """``mm.log_prob(new, old, u)``, all pairs in one numba pass where the shapes ask for them."""
-    if _is_pairs(new, old):
-        return mm.log_prob_pairs(new[:, 0], old[0], u)
-    return mm.log_prob(new, old, u)
-
-
 @dataclass(frozen=True)
 class RobotModel:
     """MCL model with parameters theta = (log a1..a4, log sigma_hit, eta_short, eta_max, eta_rand).
@@ -624,12 +616,11 @@ class RobotModel:
 
     # filter interface
     def transition(self, particles, u):
-        mm = self.motion
-        return CallableKernel(
-            lambda new, old: _odometry_log_prob(mm, new, old, u),
-            particles,
-            sampler=lambda old, rng: mm.sample(old, u, rng),
-        )
+        # the same draws and densities as a CallableKernel over mm.log_prob / mm.sample, plus the
+        # noise-space hooks of PilotProposal(space="noise")
+        from pfslam.models.odometry_kernel import OdometryKernel
+
+        return OdometryKernel(self.motion, particles, u)
 
     def log_likelihood(self, particles, z):
         return self.beam.log_likelihood(self.expected(particles), z)
@@ -681,6 +672,9 @@ def _unsafe(p) -> bool:
     return bool(np.any(p[:2] < _SAFE_LO) or np.any(p[:2] > _SAFE_HI) or inside.any())
 
 
+DESIGNS = ("smooth", "patrol", "patrol-short", "stop-turn")
+
+
 def _spot_turn(pose, goal, motion, rng):
     """A turn on the spot towards ``goal`` (at most 0.8 rad) and the true pose it leads to."""
     from pfslam.geometry import wrap_angle
@@ -698,13 +692,15 @@ def _simulate_robot(
 
     ``scans=False`` skips the scans (``zs`` empty; the poses then differ from those of the same
     seed with scans, which draw from the same ``rng``).  ``motion_design``: ``"smooth"`` (every
-    step turns and translates a little; the design of sessions 1-3) or ``"patrol"``
-    (:func:`_simulate_patrol`: straight segments and turns on the spot).
+    step turns and translates a little; the design of sessions 1-3), ``"patrol"``,
+    ``"patrol-short"`` or ``"stop-turn"`` (:func:`_simulate_patrol`: straight segments and turns on
+    the spot; ``"stop-turn"`` alternates one straight step and one turn).
     """
-    if motion_design in ("patrol", "patrol-short"):
-        return _simulate_patrol(T, truth, rng, scans, short=motion_design == "patrol-short")
+    if motion_design in ("patrol", "patrol-short", "stop-turn"):
+        short, alternate = motion_design == "patrol-short", motion_design == "stop-turn"
+        return _simulate_patrol(T, truth, rng, scans, short=short, alternate=alternate)
     if motion_design != "smooth":
-        raise ValueError(f"motion_design must be 'smooth', 'patrol' or 'patrol-short', got {motion_design!r}")
+        raise ValueError(f"motion_design must be one of {DESIGNS}, got {motion_design!r}")
     from pfslam.geometry import wrap_angle
 
     safe_lo, safe_hi = _SAFE_LO, _SAFE_HI
@@ -742,7 +738,8 @@ def _simulate_robot(
 
 
 def _simulate_patrol(
-    T: int, truth: RobotModel, rng: np.random.Generator, scans: bool = True, short: bool = False
+    T: int, truth: RobotModel, rng: np.random.Generator, scans: bool = True, short: bool = False,
+    alternate: bool = False,
 ):
     """A differential-drive patrol: straight segments to random goals, turns on the spot between.
 
@@ -762,6 +759,15 @@ def _simulate_patrol(
     the relative standard errors of the alpha MLE after 5000 steps are 3.4 / 1.9 / 2.4 / 4.1 %
     here (20 seeds), against 2.1 / 3.1 / 3.3 / 5.2 % in the smooth design, where a4 (translation
     noise per rad^2 of turning) is never the dominant term (``robot-cd --motion-design``).
+
+    ``alternate=True`` (design ``"stop-turn"``): every straight step (0.15-0.4 m, no steering:
+    rot1, rot2 ~ N(0, 0.02^2)) is followed by a
+    turn on the spot of 0.5-1.0 rad (towards the goal when it lies more than 0.5 rad off, else to a
+    random side: the robot looks around between steps), so half of the steps are turns.  A pure
+    turn's translation variance is ``a4 rot^2`` and its rotation variance ``a1 rot^2``, a straight
+    step's ``a3 trans^2`` and ``a2 trans^2``: each step carries Fisher information 1/2 about the log of
+    two of the four parameters, and the even split maximizes the least-informed one (complete-data
+    standard error about sqrt(2 / 2500) = 2.8 % for every alpha after 5000 steps).
     """
     from pfslam.geometry import wrap_angle
 
@@ -783,9 +789,20 @@ def _simulate_patrol(
             goal = new_goal()
             d = goal - pose[:2]
         head = wrap_angle(math.atan2(d[1], d[0]) - pose[2])
-        if left == 0 and abs(head) < 0.2:
+        if alternate:
+            if left == 0:  # a straight step (the turns do the steering)
+                rot1 = rng.normal() * 0.02
+                rot2 = rng.normal() * 0.02
+                trans = float(rng.uniform(0.15, 0.4))
+                u = np.array([trans * math.cos(rot1), trans * math.sin(rot1), wrap_angle(rot1 + rot2)])
+            else:
+                mag = float(np.clip(abs(head), 0.5, 1.0)) if abs(head) > 0.5 else float(rng.uniform(0.5, 1.0))
+                sign = math.copysign(1.0, head) if abs(head) > 0.5 else float(rng.choice([-1.0, 1.0]))
+                u = np.array([0.0, 0.0, sign * mag])
+            left = 1 - left
+        elif left == 0 and abs(head) < 0.2:
             left = int(rng.integers(1, 3 if short else 4))
-        if left > 0:
+        elif left > 0:
             rot1 = 0.3 * head + rng.normal() * 0.03
             rot2 = 0.3 * head + rng.normal() * 0.03
             trans = float(rng.uniform(0.1, 0.4))
@@ -796,7 +813,7 @@ def _simulate_patrol(
             u = np.array([0.0, 0.0, float(np.clip(head + rng.normal() * 0.1, -turn_max, turn_max))])
         new = motion.sample(pose[None], u, rng)[0]
         if unsafe(new):  # would enter a wall or obstacle: stay, pick another goal, turn next
-            goal, left = new_goal(), 0
+            goal, left = new_goal(), 0  # (stop-turn: the spot turn stands for this step's turn)
             u, new = _spot_turn(pose, goal, motion, rng)
         pose = new
         if scans:
@@ -845,11 +862,27 @@ def complete_data_alpha_mle(us: list, poses: np.ndarray, alpha0: np.ndarray) -> 
     return np.exp(r.x), np.sqrt(np.diag(np.linalg.inv(0.5 * (H + H.T))))
 
 
-def _pilot(size: int):
-    """``--pilot SIZE``: the pilot-fitted defensive proposal on (x, y, theta), or None for 0."""
+def _add_pilot_args(p, size: int) -> None:
+    p.add_argument("--pilot", type=int, default=size, help="pilot size of the defensive proposal (0: none)")
+    p.add_argument("--pilot-fraction", type=float, default=0.5, help="share of the fitted proposal")
+    p.add_argument("--pilot-inflate", type=float, default=1.5, help="inflation of the fitted Gaussian's sd")
+    p.add_argument("--pilot-space", default="state", choices=["state", "noise"], help="what the pilot fits")
+    p.add_argument("--pilot-stages", type=int, default=1, help="pilot fits per step (>1: tempered stages)")
+
+
+def _pilot(args):
+    """``--pilot SIZE``: the pilot-fitted defensive proposal on (x, y, theta), or None for 0.
+
+    ``--pilot-space noise``: fitted to the odometry noise instead (``PilotProposal(space="noise")``).
+    """
     from pfslam.filters.pilot import PilotProposal
 
-    return PilotProposal(size=int(size), angular=(2,)) if size > 0 else None
+    if args.pilot <= 0:
+        return None
+    return PilotProposal(
+        fraction=args.pilot_fraction, inflate=args.pilot_inflate, size=int(args.pilot), angular=(2,),
+        stages=args.pilot_stages, space=args.pilot_space,
+    )  # fmt: skip
 
 
 def cmd_robot_info(args) -> dict:
@@ -876,7 +909,7 @@ def cmd_robot_info(args) -> dict:
             return poses[0] + rng.normal(size=(N, 3)) * np.array([0.05, 0.05, 0.02])
 
     model = Init(truth.theta, truth.walls, truth.angles, truth.max_range)
-    sf = MarginalScore(model, pilot=_pilot(args.pilot))
+    sf = MarginalScore(model, pilot=_pilot(args))
     rng = np.random.default_rng(args.seed)
     st = sf.initial(args.N, rng)
     incs = []
@@ -896,7 +929,8 @@ def cmd_robot_info(args) -> dict:
     out = {
         "T": T,
         "N": args.N,
-        "pilot": args.pilot,
+        "pilot": args.pilot, "pilot_fraction": args.pilot_fraction, "pilot_inflate": args.pilot_inflate,
+        "pilot_space": args.pilot_space, "pilot_stages": args.pilot_stages,
         "motion_design": args.motion_design,
         "data_seed": args.data_seed,
         "names": names,
@@ -991,7 +1025,9 @@ def cmd_robot(args) -> dict:
     res = recursive_mle(
         Init(truth.with_theta(theta0)), theta0, us, zs, np.random.default_rng(args.filter_seed), N=args.N,
         step=TwoPhaseStep(args.gain / args.t0, args.kappa, args.t0, args.switch, args.tau),
-        direction="fisher", burn_in=args.burn_in, pilot=_pilot(args.pilot),
+        direction="fisher", burn_in=args.burn_in,
+        pilot=_pilot(args),
+        window=args.window if args.window > 0 else None, center=args.center,
         average_from=args.average_from if args.average_from > 0 else None,
         max_step=args.max_step if args.max_step > 0 else None,
     )  # fmt: skip
@@ -1023,8 +1059,10 @@ def cmd_robot(args) -> dict:
     out = {
         "T": args.T, "N": args.N, "beams": args.beams, "gain": args.gain, "kappa": args.kappa, "t0": args.t0,
         "data_seed": args.data_seed, "filter_seed": args.filter_seed, "switch": args.switch, "tau": args.tau,
-        "pilot": args.pilot, "motion_design": args.motion_design, "average_from": args.average_from,
-        "wall_s": wall, "names": names,
+        "pilot": args.pilot, "pilot_fraction": args.pilot_fraction, "pilot_inflate": args.pilot_inflate,
+        "pilot_space": args.pilot_space, "pilot_stages": args.pilot_stages,
+        "motion_design": args.motion_design, "average_from": args.average_from,
+        "window": args.window, "center": args.center, "wall_s": wall, "names": names,
         "true": true_vec.tolist(), "start": path[0].tolist(), "estimate": est_vec.tolist(),
         "rel_error": rel.tolist(), "within_10pct": [bool(abs(r) <= 0.1) for r in rel],
         "estimate_avg": avg_vec.tolist(), "rel_error_avg": rel_avg.tolist(),
@@ -1192,14 +1230,16 @@ def main(argv=None) -> int:
     p.add_argument("--switch", type=int, default=0, help="step at which the schedule turns to 1/t (0: never)")
     p.add_argument("--tau", type=float, default=300.0, help="time constant of the 1/t phase")
     p.add_argument("--filter-seed", type=int, default=8, help="seed of the particle filter")
-    p.add_argument("--pilot", type=int, default=3200, help="pilot size of the defensive proposal (0: none)")
+    _add_pilot_args(p, 3200)
     p.add_argument("--average-from", type=int, default=0, help="first step of the Polyak average (0: T/2)")
-    p.add_argument("--motion-design", default="patrol", choices=["smooth", "patrol", "patrol-short"])
+    p.add_argument("--motion-design", default="patrol", choices=DESIGNS)
+    p.add_argument("--window", type=int, default=0, help="forgetting window of the Fisher matrix (0: none)")
+    p.add_argument("--center", action="store_true", help="Fisher matrix: covariance of the score increments")
     p.add_argument("--tag", default="", help="write marginal_robot<tag>.json")
     p = sub.add_parser("robot-cd", help="complete-data MLE of alpha over seeds (identifiability)")
     p.add_argument("--T", type=int, default=5000)
     p.add_argument("--seeds", type=int, default=20)
-    p.add_argument("--motion-design", default="patrol", choices=["smooth", "patrol", "patrol-short"])
+    p.add_argument("--motion-design", default="patrol", choices=DESIGNS)
     p = sub.add_parser("semireal", help="beam model learned on the first half of a semi-real log")
     p.add_argument("--sites", nargs="+", default=["intel"])
     p.add_argument("--data", default=None, help="data root (default: PFSLAM_DATA or ../shared/datasets)")
@@ -1208,9 +1248,9 @@ def main(argv=None) -> int:
     p.add_argument("--N", type=int, default=200)
     p.add_argument("--seed", type=int, default=8, help="seed of the filter")
     p.add_argument("--data-seed", type=int, default=7, help="seed of the simulated trajectory and scans")
-    p.add_argument("--pilot", type=int, default=0, help="pilot size of the defensive proposal (0: none)")
+    _add_pilot_args(p, 0)
     p.add_argument("--tag", default="", help="write marginal_robot-info<tag>.json")
-    p.add_argument("--motion-design", default="patrol", choices=["smooth", "patrol", "patrol-short"])
+    p.add_argument("--motion-design", default="patrol", choices=DESIGNS)
     sub.add_parser("plot-score")
     args = ap.parse_args(argv)
     if args.cmd == "plot-score":

@@ -144,3 +144,75 @@ def test_pilot_settings_are_checked():
         MarginalParticleFilter(model, auxiliary=True, pilot=PilotProposal())
     with pytest.raises(TypeError, match="PilotProposal"):
         MarginalParticleFilter(model, pilot={"fraction": 0.5})
+
+
+class _PoseModel:
+    """Odometry transition (:class:`OdometryKernel`) and a sharp Gaussian pose measurement."""
+
+    def __init__(self, sd=(0.02, 0.02, 0.01)):
+        from pfslam.models import OdometryMotionModel
+
+        self.mm, self.sd = OdometryMotionModel((0.1, 0.02, 0.1, 0.02)), np.asarray(sd)
+
+    def transition(self, particles, u):
+        from pfslam.models.odometry_kernel import OdometryKernel
+
+        return OdometryKernel(self.mm, particles, u)
+
+    def log_likelihood(self, particles, y):
+        r = np.asarray(particles) - y
+        r[:, 2] = (r[:, 2] + math.pi) % (2 * math.pi) - math.pi
+        return (-0.5 * (r / self.sd) ** 2 - np.log(self.sd * math.sqrt(2 * math.pi))).sum(axis=1)
+
+
+def _one_step(model, prev, u, y, pilot, seed, n=200):
+    from pfslam.filters import ParticleState
+
+    rng = np.random.default_rng(seed)
+    pf = MarginalParticleFilter(model, pilot=pilot)
+    st = pf.step(ParticleState.initial(prev), u, y, rng)
+    w = np.exp(st.logw - st.logw.max())
+    w /= w.sum()
+    return math.exp(st.log_likelihood), 1.0 / float(w @ w)
+
+
+def test_noise_pilot_is_unbiased_and_keeps_the_ess_of_turns_on_the_spot():
+    # A turn on the spot (0.7 rad): each transition density is a needle in the plane (no noise on
+    # the direction of the translation), and a pose measurement of sd 2 cm / 0.01 rad.  Known
+    # answer: p(y | previous particles) from 2,000,000 bootstrap draws (relative sd 0.9 %).
+    # 60 seeds of one MPF step, N = 200, pilots of 1600: the mean likelihood estimate of the
+    # noise-space pilot is within 4 standard errors of it; against the state-space pilot its mean
+    # ESS is >= 5x and the variance of the estimate >= 5x lower (measured: ESS 23.7 against 1.9,
+    # standard error 0.82 against 5.3 on a likelihood of 33.9).
+    model = _PoseModel()
+    rng = np.random.default_rng(11)
+    prev = rng.normal(size=(100, 3)) * [0.01, 0.01, 0.004]
+    u = np.array([0.0, 0.0, 0.7])
+    k = model.transition(prev, u)
+    truth = k.sample(np.array([0]), rng)[0]
+    y = truth + rng.normal(size=3) * model.sd
+    big = k.sample(rng.integers(0, 100, 2_000_000), rng)
+    g = np.exp(model.log_likelihood(big, y))
+    p_ref, se_ref = g.mean(), g.std() / math.sqrt(len(g))
+    noise = PilotProposal(size=1600, stages=2, space="noise", angular=(2,))
+    state = PilotProposal(size=1600, angular=(2,))
+    pn, en = np.array([_one_step(model, prev, u, y, noise, s) for s in range(60)]).T
+    ps, es = np.array([_one_step(model, prev, u, y, state, s) for s in range(60)]).T
+    se = math.hypot(pn.std(ddof=1) / math.sqrt(len(pn)), se_ref)
+    assert abs(pn.mean() - p_ref) < 4 * se, (pn.mean(), p_ref, se)
+    assert en.mean() > 5 * es.mean(), (en.mean(), es.mean())
+    assert pn.var(ddof=1) * 5 < ps.var(ddof=1), (pn.std(ddof=1), ps.std(ddof=1))
+
+
+def test_noise_pilot_needs_the_kernel_hooks():
+    pp = PilotProposal(space="noise")
+    f = _Shift(np.zeros((3, 2)), 1.0)
+    with pytest.raises(TypeError, match="noise_draw"):
+        pp.fit(f, np.log(np.full(3, 1 / 3)), lambda x: np.zeros(len(x)),
+               lambda W, n, rng: np.zeros(n, dtype=np.int64), 10, np.random.default_rng(0))  # fmt: skip
+    with pytest.raises(ValueError, match="space"):
+        PilotProposal(space="pose")
+    with pytest.raises(ValueError, match="stages"):
+        PilotProposal(stages=0)
+    with pytest.raises(ValueError, match="space='noise'"):
+        PilotProposal(stages=2)

@@ -138,6 +138,36 @@ def test_recursive_mle_recovers_phi():
     assert abs(res_g.theta[0] - 0.8) < 0.1
 
 
+def test_recursive_mle_windowed_centred_fisher():
+    # Stochastic Newton (gamma_t = 2 / (20 + t)) with the windowed covariance of the score
+    # increments as the direction matrix: from phi = 0.4, q = 2.5 (truth 0.8, 1.0) the final
+    # iterate is within 0.05 / 0.15 of the batch MLE after 2000 steps (its own sd ~0.015 / 0.06).
+    import scipy.optimize
+
+    true = LinearGaussianAR1(phi=0.8, q=1.0, r=1.0, free=("phi", "q"))
+    _, y = true.simulate(2000, np.random.default_rng(4))
+    mle = scipy.optimize.minimize(
+        lambda p: -true.exact_log_likelihood(y, p), [0.8, 1.0], method="Nelder-Mead",
+        options={"xatol": 1e-5, "fatol": 1e-7},
+    ).x  # fmt: skip
+
+    def project(th):
+        return np.array([np.clip(th[0], -0.95, 0.95), max(th[1], 0.05)])
+
+    kw = dict(N=100, step=PowerStep(2 / 20, 1.0, 20), direction="fisher", burn_in=20, project=project,
+              max_step=0.1)  # fmt: skip
+    res = recursive_mle(true, [0.4, 2.5], None, y, np.random.default_rng(5), window=200, center=True, **kw)
+    assert np.all(np.abs(res.theta - mle) < [0.05, 0.15]), (res.theta, mle)
+    # a window at least as long as the run is the plain running mean, bit for bit
+    a = recursive_mle(true, [0.4, 2.5], None, y[:100], np.random.default_rng(6), window=100, **kw)
+    b = recursive_mle(true, [0.4, 2.5], None, y[:100], np.random.default_rng(6), **kw)
+    np.testing.assert_array_equal(a.path, b.path)
+    with pytest.raises(ValueError, match="center"):
+        recursive_mle(true, [0.4, 2.5], None, y[:10], np.random.default_rng(0), N=10, center=True)
+    with pytest.raises(ValueError, match="window"):
+        recursive_mle(true, [0.4, 2.5], None, y[:10], np.random.default_rng(0), N=10, window=0)
+
+
 def test_batch_newton_reaches_mle():
     true = LinearGaussianAR1(phi=0.8, q=1.0, r=1.0, free=("phi",))
     _, y = true.simulate(300, np.random.default_rng(1))

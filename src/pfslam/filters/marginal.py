@@ -64,7 +64,7 @@ from numpy.typing import ArrayLike, NDArray
 from .kalman import KalmanFilter
 from .kernels_n2 import GaussianKernel, callable_log_kernel_sum
 from .particle import FilterHistory, ParticleState, summarize
-from .pilot import DefensiveMixture, PilotProposal
+from .pilot import PilotProposal
 from .resampling import Resampler, get_resampler
 from .weights import log_normalize
 
@@ -459,7 +459,7 @@ class MarginalParticleFilter:
                     lp = f.log_sum(x, s.prev_logw, method=_kernel_method(f, self.method), rtol=self.rtol)
                 else:
                     lp = _finite_logw(log_pred, n, "log_pred")
-                if isinstance(q, DefensiveMixture):  # lambda = W: the mixture's sum is log_pred's
+                if callable(getattr(q, "log_mixture", None)):  # pilot mixtures: lambda = W, reuse log_pred
                     lq = q.log_mixture(x, lp)
                 else:
                     lq = q.log_sum(x, s.log_lam, method=_kernel_method(q, self.method), rtol=self.rtol)

@@ -41,7 +41,7 @@ from .weights import log_normalize
 
 Array = NDArray[np.float64]
 
-__all__ = ["DefensiveMixture", "PilotProposal"]
+__all__ = ["DefensiveMixture", "KernelMixture", "PilotProposal"]
 
 _TWO_PI = 2.0 * math.pi
 
@@ -76,6 +76,10 @@ class PilotProposal:
     size: int | None = None
     angular: tuple[int, ...] = ()
     min_ess: float = 3.0
+    stages: int = 1
+    stage_ess: float = 50.0
+    space: str = "state"
+    conditional: bool = True
 
     def __post_init__(self) -> None:
         if not 0.0 < float(self.fraction) < 1.0:
@@ -86,6 +90,14 @@ class PilotProposal:
             raise ValueError(f"PilotProposal: size must be >= 2, got {self.size!r}")
         if not float(self.min_ess) >= 1.0:
             raise ValueError(f"PilotProposal: min_ess must be >= 1, got {self.min_ess!r}")
+        if self.space not in ("state", "noise"):
+            raise ValueError(f"PilotProposal: space must be 'state' or 'noise', got {self.space!r}")
+        if isinstance(self.stages, bool) or int(self.stages) < 1:
+            raise ValueError(f"PilotProposal: stages must be >= 1, got {self.stages!r}")
+        if self.space == "state" and int(self.stages) != 1:
+            raise ValueError("PilotProposal: stages > 1 needs space='noise'")
+        if not float(self.stage_ess) >= 1.0:
+            raise ValueError(f"PilotProposal: stage_ess must be >= 1, got {self.stage_ess!r}")
         if any(isinstance(k, bool) or int(k) < 0 for k in self.angular):
             raise ValueError(f"PilotProposal: angular must be state indices, got {self.angular!r}")
 
@@ -116,6 +128,8 @@ class PilotProposal:
         """
         m = int(self.size) if self.size is not None else int(n)
         idx = np.asarray(resampler(np.exp(prev_logw), m, rng), dtype=np.int64)
+        if self.space == "noise":
+            return self._noise_fit(transition, prev_logw, log_likelihood, resampler, idx, rng)
         xp = np.asarray(transition.sample(idx, rng), dtype=np.float64)
         if xp.ndim == 1:
             xp = xp[:, None]
@@ -126,25 +140,210 @@ class PilotProposal:
         lg = np.asarray(log_likelihood(xp), dtype=np.float64).reshape(-1)
         if lg.shape != (m,) or not np.isfinite(lg).any():
             return None
-        lw, _ = log_normalize(np.where(np.isfinite(lg), lg, -np.inf))
-        W = np.exp(lw)
-        if 1.0 / float(W @ W) < float(self.min_ess):
+        lg = np.where(np.isfinite(lg), lg, -np.inf)
+        fit = _gauss_fit(xp, lg, ang, float(self.inflate), float(self.min_ess))
+        if fit is None:
             return None
-        mu = W @ xp
-        for k in ang:
-            mu[k] = math.atan2(float(W @ np.sin(xp[:, k])), float(W @ np.cos(xp[:, k])))
-        r = xp - mu
-        for k in ang:
-            r[:, k] = _wrap(r[:, k])
-        cov = (W[:, None] * r).T @ r * float(self.inflate) ** 2
-        cov = 0.5 * (cov + cov.T) + np.eye(d) * 1e-12 * max(float(np.trace(cov)), 1e-12)
-        if any(math.sqrt(cov[k, k]) > 0.5 * math.pi for k in ang):
+        return DefensiveMixture(transition, fit[0], fit[1], float(self.fraction), ang)
+
+    def _noise_fit(
+        self, transition: Any, prev_logw: Array, log_likelihood: Any, resampler: Any, idx: Array,
+        rng: np.random.Generator,
+    ) -> KernelMixture | None:  # fmt: skip
+        """The noise-space fit (``space="noise"``), see the class notes."""
+        for hook in ("noise_draw", "noise_log_density", "with_noise"):
+            if not callable(getattr(transition, hook, None)):
+                raise TypeError(f"PilotProposal(space='noise'): the transition kernel has no {hook}()")
+        m = idx.shape[0]
+        ang = tuple(int(k) for k in self.angular)
+        x, e = transition.noise_draw(idx, rng)
+        base = np.zeros(m)
+        c2, target = float(self.inflate) ** 2, float(self.stage_ess)
+        fit = None
+        for stage in range(int(self.stages)):
+            lg = np.asarray(log_likelihood(x), dtype=np.float64).reshape(-1)
+            if lg.shape != (m,) or not np.isfinite(lg).any():
+                break
+            lg = np.where(np.isfinite(lg), lg, -np.inf)
+            lw, _ = log_normalize(_temper(lg, target, base=base) * lg + base)
+            W = np.exp(lw)
+            if 1.0 / float(W @ W) < float(self.min_ess):
+                break
+            mu, cov = _noise_regression(e, W, transition, idx, ang, self.conditional)
+            cov = cov * c2
+            cov = 0.5 * (cov + cov.T) + np.eye(3) * 1e-12 * max(float(np.trace(cov)), 1e-12)
+            try:
+                new = transition.with_noise(mu, cov)
+            except ValueError:
+                break
+            fit = new
+            if stage + 1 == int(self.stages):
+                break
+            # next stage: half from the transition, half from this fit, with the same ancestors
+            idx = np.asarray(resampler(np.exp(prev_logw), m, rng), dtype=np.int64)
+            xf, ef = transition.noise_draw(idx, rng)
+            xq, eq = fit.noise_sample(idx, rng)
+            pick = rng.random(m) < 0.5
+            x, e = np.where(pick[:, None], xq, xf), np.where(pick[:, None], eq, ef)
+            lf = transition.noise_log_density(e)
+            base = lf - np.logaddexp(lf, fit.log_noise(e, idx)) + math.log(2.0)
+        if fit is None:
             return None
+        return KernelMixture(transition, fit, float(self.fraction), prev_logw)
+
+
+class KernelMixture:
+    """``q(. | x_j) = (1 - eps) f(. | x_j) + eps g(. | x_j)``: two kernels of the same sources.
+
+    The proposal of ``PilotProposal(space="noise")``.  Its mixture density over the previous
+    particles is ``(1 - eps) sum_j W_j f + eps sum_j W_j g``; :meth:`log_mixture` takes the first sum
+    (the marginal filter's predictive) as computed and adds the second (one pass of ``g.log_sum``).
+
+    Parameters
+    ----------
+    transition, fitted : kernels
+        ``f`` and ``g`` (``sample``, ``log_pdf``, ``log_sum``).
+    fraction : float
+        ``eps``.
+    prev_logw : ndarray, shape (M,)
+        The normalized log weights ``log W_j`` of the sources (those of the mixture).
+    """
+
+    def __init__(self, transition: Any, fitted: Any, fraction: float, prev_logw: Array) -> None:
+        self.transition, self.fitted, self.fraction = transition, fitted, float(fraction)
+        self.prev_logw = np.asarray(prev_logw, dtype=np.float64)
+
+    def sample(self, idx: Array, rng: np.random.Generator) -> Array:
+        """One particle per component index: from ``f(. | x_idx)`` or, with probability eps, ``g``."""
+        ii = np.asarray(idx, dtype=np.int64)
+        x = np.array(self.transition.sample(ii, rng), dtype=np.float64)
+        pick = rng.random(x.shape[0]) < self.fraction
+        if pick.any():
+            x[pick] = self.fitted.sample(ii[pick], rng)
+        return x
+
+    def log_mixture(self, x: Array, log_pred: Array) -> Array:
+        """``log q(x)`` over the previous particles, given ``log sum_j W_j f(x | x_j)``."""
+        lg = math.log(self.fraction) + self.fitted.log_sum(x, self.prev_logw)
+        return np.logaddexp(math.log1p(-self.fraction) + np.asarray(log_pred), lg)
+
+    def log_pdf(self, x: Array, idx: Array) -> Array:
+        """``log q(x_i | x_idx_i)`` of each particle's own component (path-space weights)."""
+        lf = np.asarray(self.transition.log_pdf(x, idx), dtype=np.float64)
+        lg = np.asarray(self.fitted.log_pdf(x, idx), dtype=np.float64)
+        return np.logaddexp(math.log1p(-self.fraction) + lf, math.log(self.fraction) + lg)
+
+    def log_sum(self, x: Array, log_w: Array, *, method: str = "exact", rtol: float = 1e-4) -> Array:
+        """``log sum_j exp(log_w_j) q(x | x_j)``."""
+        lf = self.transition.log_sum(x, log_w, method=method, rtol=rtol)
+        lg = self.fitted.log_sum(x, log_w, method=method, rtol=rtol)
+        return np.logaddexp(math.log1p(-self.fraction) + lf, math.log(self.fraction) + lg)
+
+
+def _noise_regression(
+    e: Array, W: Array, transition: Any, idx: Array, ang: tuple[int, ...], conditional: bool
+) -> tuple[Array, Array]:
+    """Mean (``(3,)`` or one per source ``(M, 3)``) and covariance of the weighted noise ``e``."""
+    mu = W @ e
+    r = e - mu
+    src = getattr(transition, "sources", None)
+    if conditional and src is not None and 1.0 / float(W @ W) >= 10.0 * np.shape(src)[1]:
+        xs = np.asarray(src, dtype=np.float64)
+        xa = xs[idx]
+        xbar = W @ xa
+        for k in ang:
+            xbar[k] = math.atan2(float(W @ np.sin(xa[:, k])), float(W @ np.cos(xa[:, k])))
+        dx = xa - xbar
+        for k in ang:
+            dx[:, k] = _wrap(dx[:, k])
+        Sxx = (W[:, None] * dx).T @ dx
+        Sxe = (W[:, None] * dx).T @ r
+        d = Sxx.shape[0]
+        Sxx = Sxx + np.eye(d) * 1e-9 * max(float(np.trace(Sxx)), 1e-12)
         try:
-            chol = np.linalg.cholesky(cov)
+            B = np.linalg.solve(Sxx, Sxe)  # (d, 3): E[e | x] = mu + (x - xbar) @ B
         except np.linalg.LinAlgError:
-            return None
-        return DefensiveMixture(transition, mu, chol, float(self.fraction), ang)
+            B = None
+        if B is not None and np.all(np.isfinite(B)):
+            res = r - dx @ B
+            dxs = xs - xbar
+            for k in ang:
+                dxs[:, k] = _wrap(dxs[:, k])
+            return mu + dxs @ B, (W[:, None] * res).T @ res
+    return mu, (W[:, None] * r).T @ r
+
+
+def _temper(lg: Array, target: float, base: Array | None = None) -> float:
+    """Largest ``tau`` in ``(0, 1]`` with ESS of ``tau * lg + base`` at least ``target`` (bisection)."""
+    b = np.zeros_like(lg) if base is None else base
+
+    def ess(tau: float) -> float:
+        lw, _ = log_normalize(tau * lg + b)
+        W = np.exp(lw)
+        return 1.0 / float(W @ W)
+
+    if ess(1.0) >= target:
+        return 1.0
+    lo, hi = 0.0, 1.0
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        if ess(mid) >= target:
+            lo = mid
+        else:
+            hi = mid
+    return max(lo, 1e-6)
+
+
+def _gauss_fit(
+    x: Array, lw: Array, ang: tuple[int, ...], inflate: float, min_ess: float
+) -> tuple[Array, Array] | None:
+    """``(mean, chol)`` of the Gaussian fitted to ``x`` with log weights ``lw`` (circular on ``ang``),
+    covariance times ``inflate^2``; ``None`` when the ESS is below ``min_ess``, an angular sd above
+    ``pi / 2`` or the covariance not positive definite."""
+    lw, _ = log_normalize(np.asarray(lw, dtype=np.float64))
+    W = np.exp(lw)
+    if 1.0 / float(W @ W) < min_ess:
+        return None
+    d = x.shape[1]
+    mu = W @ x
+    for k in ang:
+        mu[k] = math.atan2(float(W @ np.sin(x[:, k])), float(W @ np.cos(x[:, k])))
+    r = x - mu
+    for k in ang:
+        r[:, k] = _wrap(r[:, k])
+    cov = (W[:, None] * r).T @ r * inflate**2
+    cov = 0.5 * (cov + cov.T) + np.eye(d) * 1e-12 * max(float(np.trace(cov)), 1e-12)
+    if any(math.sqrt(cov[k, k]) > 0.5 * math.pi for k in ang):
+        return None
+    try:
+        return mu, np.linalg.cholesky(cov)
+    except np.linalg.LinAlgError:
+        return None
+
+
+def _draw_gauss(mean: Array, chol: Array, ang: tuple[int, ...], k: int, rng: np.random.Generator) -> Array:
+    z = mean + rng.standard_normal((k, mean.shape[0])) @ chol.T
+    for a in ang:
+        z[:, a] = _wrap(z[:, a])
+    return z
+
+
+def _log_gauss(x: Array, mean: Array, chol: Array, ang: tuple[int, ...]) -> Array:
+    """Log density ``(n,)`` of ``N(mean, chol chol^T)``, summed over the ``+-2 pi`` images of ``ang``."""
+    d = mean.shape[0]
+    x = np.asarray(x, dtype=np.float64).reshape(-1, d)
+    log_norm = -0.5 * d * math.log(_TWO_PI) - float(np.log(np.diag(chol)).sum())
+    r = x - mean
+    for a in ang:
+        r[:, a] = _wrap(r[:, a])
+    terms = []
+    for shift in itertools.product((-_TWO_PI, 0.0, _TWO_PI), repeat=len(ang)):
+        rs = r.copy()
+        for a, sh in zip(ang, shift, strict=True):
+            rs[:, a] += sh
+        z = scipy.linalg.solve_triangular(chol, rs.T, lower=True)  # (d, n)
+        terms.append(log_norm - 0.5 * (z * z).sum(axis=0))
+    return np.logaddexp.reduce(np.array(terms), axis=0)
 
 
 class DefensiveMixture:
@@ -170,8 +369,6 @@ class DefensiveMixture:
         self.chol = np.asarray(chol, dtype=np.float64)
         self.fraction = float(fraction)
         self.angular = tuple(angular)
-        d = self.mean.shape[0]
-        self._log_norm = -0.5 * d * math.log(_TWO_PI) - float(np.log(np.diag(self.chol)).sum())
 
     def sample(self, idx: Array, rng: np.random.Generator) -> Array:
         """One particle per component index: from ``f(. | x_idx)`` or, with probability eps, ``g``."""
@@ -181,26 +378,12 @@ class DefensiveMixture:
         pick = rng.random(x.shape[0]) < self.fraction
         k = int(pick.sum())
         if k:
-            z = self.mean + rng.standard_normal((k, self.mean.shape[0])) @ self.chol.T
-            for a in self.angular:
-                z[:, a] = _wrap(z[:, a])
-            x[pick] = z
+            x[pick] = _draw_gauss(self.mean, self.chol, self.angular, k, rng)
         return x
 
     def log_gauss(self, x: Array) -> Array:
         """``log g(x)`` ``(n,)``: the Gaussian, summed over the ``+-2 pi`` images of angular parts."""
-        x = np.asarray(x, dtype=np.float64).reshape(-1, self.mean.shape[0])
-        r = x - self.mean
-        for a in self.angular:
-            r[:, a] = _wrap(r[:, a])
-        terms = []
-        for shift in itertools.product((-_TWO_PI, 0.0, _TWO_PI), repeat=len(self.angular)):
-            rs = r.copy()
-            for a, s in zip(self.angular, shift, strict=True):
-                rs[:, a] += s
-            z = scipy.linalg.solve_triangular(self.chol, rs.T, lower=True)  # (d, n)
-            terms.append(self._log_norm - 0.5 * (z * z).sum(axis=0))
-        return np.logaddexp.reduce(np.array(terms), axis=0)
+        return _log_gauss(x, self.mean, self.chol, self.angular)
 
     def log_mixture(self, x: Array, log_pred: Array) -> Array:
         """``log q(x)`` of the mixture over the components, given ``log sum_j W_j f(x | x_j)``."""

@@ -580,6 +580,8 @@ def recursive_mle(
     ridge: float = 1e-2,
     max_step: float | None = None,
     average_from: int | None = None,
+    window: int | None = None,
+    center: bool = False,
     **filter_kw: Any,
 ) -> EstimationResult:
     """Online (recursive) maximum likelihood (Poyiadjis et al. 2011, sec. 5).
@@ -617,6 +619,18 @@ def recursive_mle(
         Clip each component of ``gamma_t D_t s_t`` to ``[-max_step, max_step]``.
     average_from : int, optional
         First step of the Polyak-Ruppert average ``theta_avg`` (default: half the steps).
+    window : int, optional
+        Forgetting of the direction matrix: step ``k`` (from 0) enters the running mean with
+        weight ``max(1/(k+1), 1/window)``, an exponential window of about ``window`` steps once
+        ``k >= window`` (default: the plain mean of all steps).  The matrix then describes the
+        neighbourhood of the current iterate, not the starting values.
+    center : bool
+        With ``direction="fisher"``: use the (windowed) covariance of the score increments instead
+        of their second moment.  Far from the estimate the increments have a large mean ``m``, and the
+        second moment ``C + m m^T`` shrinks the step along ``m`` to about ``1/|m|`` (the empirical
+        Fisher's slow start); the covariance approximates the local information there, so the step
+        is Newton-like from the start (bound it with ``max_step``).  At the estimate ``m = 0`` and
+        both are the same.  With ``window``, the mean is windowed the same way.
     **filter_kw
         Passed to the score filter (``auxiliary``, ``resampler``, ``method``, ``rtol``).
 
@@ -624,6 +638,13 @@ def recursive_mle(
     -------
     EstimationResult
         ``path`` has one row per time step.
+
+    Notes
+    -----
+    ``direction="fisher", center=True, window=W`` with ``step = PowerStep(c / t0, kappa=1, t0)``
+    (``gamma_t = c / (t0 + t)``) is a stochastic Newton recursion; with ``c >= 1`` its final iterate
+    has asymptotically ``c^2 / (2c - 1)`` times the variance of the maximum-likelihood estimate (no
+    averaging needed), while a ``kappa < 1`` schedule needs the Polyak average of ``theta`` for that.
     """
     direction = _check_direction(direction)
     if estimator not in ("marginal", "path"):
@@ -639,7 +660,11 @@ def recursive_mle(
         raise ValueError(f"recursive_mle: theta0 must have shape ({sf.P},), got {theta.shape}")
     st = sf.initial(N, rng, model=cur)
     P = sf.P
-    Mbar = np.zeros((P, P))
+    if window is not None and not int(window) >= 1:
+        raise ValueError(f"recursive_mle: window must be >= 1, got {window}")
+    if center and direction != "fisher":
+        raise ValueError("recursive_mle: center=True needs direction='fisher'")
+    Mbar, gbar = np.zeros((P, P)), np.zeros(P)
     path, lls, scores = [theta.copy()], [], []
     ctl = itertools.repeat(None) if controls is None else controls
     pairs = zip(ctl, observations) if controls is None else zip(ctl, observations, strict=True)
@@ -647,10 +672,16 @@ def recursive_mle(
         ll0 = st.log_likelihood
         st = sf.step(st, u, y, rng, model=cur)
         g = st.incr_score
+        lam = 1.0 / (k + 1) if window is None else max(1.0 / (k + 1), 1.0 / int(window))
         if direction == "newton":
-            Mbar += (st.incr_info - Mbar) / (k + 1)
+            Mbar += lam * (st.incr_info - Mbar)
+        elif direction == "fisher" and center:
+            # exponentially weighted covariance (West's update): the deviation from the old mean
+            dev = g - gbar
+            gbar += lam * dev
+            Mbar += lam * ((1.0 - lam) * np.outer(dev, dev) - Mbar)
         elif direction == "fisher":
-            Mbar += (np.outer(g, g) - Mbar) / (k + 1)
+            Mbar += lam * (np.outer(g, g) - Mbar)
         if k >= burn_in:
             d = np.asarray(step(k - burn_in), dtype=np.float64) * _direction(
                 direction, g, None if direction == "gradient" else Mbar, ridge
