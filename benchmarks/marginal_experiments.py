@@ -515,6 +515,42 @@ def cmd_score(args) -> dict:
     return out
 
 
+def _plot_robot(runs: list[dict], file: Path | None) -> None:
+    """Print the table of final / averaged relative errors; plot every run's path (every 100 steps)."""
+    names = runs[0]["names"]
+    print("| data seed | " + " | ".join(names) + " | within 10 %: final / average |")
+    print("|---" * (len(names) + 2) + "|")
+    for r in runs:
+        f, a = np.array(r["rel_error"]) * 100, np.array(r["rel_error_avg"]) * 100
+        cells = [f"{x:+.1f} / {y:+.1f}" for x, y in zip(f, a, strict=True)]
+        cells = [f"**{c}**" if abs(x) > 10 else c for c, x in zip(cells, f, strict=True)]
+        print(f"| {r['data_seed']} | " + " | ".join(cells)
+              + f" | {sum(r['within_10pct'])} / {sum(r['within_10pct_avg'])} |")  # fmt: skip
+    if file is None:
+        return
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 3, figsize=(11, 7), constrained_layout=True, sharex=True)
+    for k, ax in enumerate(axes.ravel()):
+        for r in runs:
+            path = np.array(r["path_every_100"])[:, k]
+            steps = np.arange(path.shape[0]) * 100
+            ax.plot(steps, 100 * (path / r["true"][k] - 1.0), lw=0.8)
+        ax.axhspan(-10, 10, color="g", alpha=0.15)
+        ax.axhline(0.0, color="k", lw=0.8, ls="--")
+        ax.set_ylim(-60, 110)
+        ax.set_title(names[k])
+    for ax in axes[:, 0]:
+        ax.set_ylabel("error, %")
+    for ax in axes[-1]:
+        ax.set_xlabel("step")
+    fig.suptitle(f"online estimates, {len(runs)} data seeds (every 100th iterate); band: +-10 %")
+    fig.savefig(file, dpi=90)
+
+
 def _plot_score(out: dict, file: Path) -> None:
     import matplotlib
 
@@ -862,12 +898,12 @@ def complete_data_alpha_mle(us: list, poses: np.ndarray, alpha0: np.ndarray) -> 
     return np.exp(r.x), np.sqrt(np.diag(np.linalg.inv(0.5 * (H + H.T))))
 
 
-def _add_pilot_args(p, size: int) -> None:
+def _add_pilot_args(p, size: int, space: str = "state", stages: int = 1) -> None:
     p.add_argument("--pilot", type=int, default=size, help="pilot size of the defensive proposal (0: none)")
     p.add_argument("--pilot-fraction", type=float, default=0.5, help="share of the fitted proposal")
     p.add_argument("--pilot-inflate", type=float, default=1.5, help="inflation of the fitted Gaussian's sd")
-    p.add_argument("--pilot-space", default="state", choices=["state", "noise"], help="what the pilot fits")
-    p.add_argument("--pilot-stages", type=int, default=1, help="pilot fits per step (>1: tempered stages)")
+    p.add_argument("--pilot-space", default=space, choices=["state", "noise"], help="what the pilot fits")
+    p.add_argument("--pilot-stages", type=int, default=stages, help="pilot fits per step (>1: needs noise)")
 
 
 def _pilot(args):
@@ -1215,31 +1251,37 @@ def main(argv=None) -> int:
         default=["path:100", "marginal:100"],
         help="method:N, method in {path, marginal}",
     )
+    # defaults: the session-5 setting (stochastic Newton with the windowed score covariance, noise-space
+    # pilot, stop-turn design); session 4's was --motion-design patrol --gain 8 --kappa 0.7 --t0 100
+    # --window 0 --no-center --pilot-space state --pilot-stages 1
     p = sub.add_parser("robot")
     p.add_argument("--T", type=int, default=5000)
     p.add_argument("--N", type=int, default=800)
     p.add_argument("--beams", type=int, default=36)
-    p.add_argument("--t0", type=float, default=100.0)
+    p.add_argument("--t0", type=float, default=20.0)
     p.add_argument("--burn-in", type=int, default=50)
     p.add_argument(
-        "--gain", type=float, default=8.0, help="step gamma_t = gain / (t0 + t)^kappa * t0^(kappa-1)"
+        "--gain", type=float, default=2.0, help="step gamma_t = gain / (t0 + t)^kappa * t0^(kappa-1)"
     )
-    p.add_argument("--kappa", type=float, default=0.7)
+    p.add_argument("--kappa", type=float, default=1.0)
     p.add_argument("--max-step", type=float, default=0.05, help="clip of each step component (0: none)")
     p.add_argument("--data-seed", type=int, default=7, help="seed of the simulated trajectory and scans")
     p.add_argument("--switch", type=int, default=0, help="step at which the schedule turns to 1/t (0: never)")
     p.add_argument("--tau", type=float, default=300.0, help="time constant of the 1/t phase")
     p.add_argument("--filter-seed", type=int, default=8, help="seed of the particle filter")
-    _add_pilot_args(p, 3200)
+    _add_pilot_args(p, 3200, space="noise", stages=2)
     p.add_argument("--average-from", type=int, default=0, help="first step of the Polyak average (0: T/2)")
-    p.add_argument("--motion-design", default="patrol", choices=DESIGNS)
-    p.add_argument("--window", type=int, default=0, help="forgetting window of the Fisher matrix (0: none)")
-    p.add_argument("--center", action="store_true", help="Fisher matrix: covariance of the score increments")
+    p.add_argument("--motion-design", default="stop-turn", choices=DESIGNS)
+    p.add_argument("--window", type=int, default=200, help="forgetting window of the Fisher matrix (0: none)")
+    p.add_argument(
+        "--center", action=argparse.BooleanOptionalAction, default=True,
+        help="Fisher matrix: covariance (not second moment) of the score increments",
+    )  # fmt: skip
     p.add_argument("--tag", default="", help="write marginal_robot<tag>.json")
     p = sub.add_parser("robot-cd", help="complete-data MLE of alpha over seeds (identifiability)")
     p.add_argument("--T", type=int, default=5000)
     p.add_argument("--seeds", type=int, default=20)
-    p.add_argument("--motion-design", default="patrol", choices=DESIGNS)
+    p.add_argument("--motion-design", default="stop-turn", choices=DESIGNS)
     p = sub.add_parser("semireal", help="beam model learned on the first half of a semi-real log")
     p.add_argument("--sites", nargs="+", default=["intel"])
     p.add_argument("--data", default=None, help="data root (default: PFSLAM_DATA or ../shared/datasets)")
@@ -1250,14 +1292,21 @@ def main(argv=None) -> int:
     p.add_argument("--data-seed", type=int, default=7, help="seed of the simulated trajectory and scans")
     _add_pilot_args(p, 0)
     p.add_argument("--tag", default="", help="write marginal_robot-info<tag>.json")
-    p.add_argument("--motion-design", default="patrol", choices=DESIGNS)
+    p.add_argument("--motion-design", default="stop-turn", choices=DESIGNS)
     sub.add_parser("plot-score")
+    p = sub.add_parser("plot-robot", help="relative-error paths of several robot runs, and their table")
+    p.add_argument("tags", nargs="+", help="the --tag of each run (marginal_robot<tag>.json)")
+    p.add_argument("--name", default="marginal_robot_estimation.png", help="file written under --docs")
     args = ap.parse_args(argv)
     if args.cmd == "plot-score":
         _plot_score(
             json.loads((Path(args.out) / "marginal_score.json").read_text()),
             Path(args.docs) / "marginal_score_variance.png",
         )
+        return 0
+    if args.cmd == "plot-robot":
+        runs = [json.loads((Path(args.out) / f"marginal_robot{t}.json").read_text()) for t in args.tags]
+        _plot_robot(runs, Path(args.docs) / args.name if args.docs else None)
         return 0
     if args.cmd == "merge-filters":
         merge_filters(Path(args.out))
