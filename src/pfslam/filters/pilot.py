@@ -249,13 +249,7 @@ def _noise_regression(
     src = getattr(transition, "sources", None)
     if conditional and src is not None and 1.0 / float(W @ W) >= 10.0 * np.shape(src)[1]:
         xs = np.asarray(src, dtype=np.float64)
-        xa = xs[idx]
-        xbar = W @ xa
-        for k in ang:
-            xbar[k] = math.atan2(float(W @ np.sin(xa[:, k])), float(W @ np.cos(xa[:, k])))
-        dx = xa - xbar
-        for k in ang:
-            dx[:, k] = _wrap(dx[:, k])
+        xbar, dx = _circular_moments(xs[idx], W, ang)
         Sxx = (W[:, None] * dx).T @ dx
         Sxe = (W[:, None] * dx).T @ r
         d = Sxx.shape[0]
@@ -294,6 +288,17 @@ def _temper(lg: Array, target: float, base: Array | None = None) -> float:
     return max(lo, 1e-6)
 
 
+def _circular_moments(x: Array, W: Array, ang: tuple[int, ...]) -> tuple[Array, Array]:
+    """Weighted mean of ``x (n, d)`` (circular on ``ang``) and the residuals (wrapped on ``ang``)."""
+    mu = W @ x
+    for k in ang:
+        mu[k] = math.atan2(float(W @ np.sin(x[:, k])), float(W @ np.cos(x[:, k])))
+    r = x - mu
+    for k in ang:
+        r[:, k] = _wrap(r[:, k])
+    return mu, r
+
+
 def _gauss_fit(
     x: Array, lw: Array, ang: tuple[int, ...], inflate: float, min_ess: float
 ) -> tuple[Array, Array] | None:
@@ -305,12 +310,7 @@ def _gauss_fit(
     if 1.0 / float(W @ W) < min_ess:
         return None
     d = x.shape[1]
-    mu = W @ x
-    for k in ang:
-        mu[k] = math.atan2(float(W @ np.sin(x[:, k])), float(W @ np.cos(x[:, k])))
-    r = x - mu
-    for k in ang:
-        r[:, k] = _wrap(r[:, k])
+    mu, r = _circular_moments(x, W, ang)
     cov = (W[:, None] * r).T @ r * inflate**2
     cov = 0.5 * (cov + cov.T) + np.eye(d) * 1e-12 * max(float(np.trace(cov)), 1e-12)
     if any(math.sqrt(cov[k, k]) > 0.5 * math.pi for k in ang):

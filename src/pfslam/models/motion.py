@@ -773,9 +773,12 @@ class OdometryMotionModel:
         return wa * grad(e_a) + wb * grad(e_b)
 
 
-@njit(cache=True)
-def _pair_term(nx, ny, nt, ox, oy, ot, c, s, d, var, lv, feat, want_grad, g):  # pragma: no cover - compiled
-    """``log p(new | old, u)`` of one pair (see ``log_prob``); its alpha-gradient into ``g (4,)``."""
+@njit(cache=True, inline="always")
+def _pair_noise(nx, ny, nt, ox, oy, ot, c, s, d):  # pragma: no cover - compiled
+    """The two noise values ``e_a``, ``e_b`` that move ``old`` to ``new`` (see ``_terms``) and ``|trans|``.
+
+    ``c, s``: cosine and sine of ``old``'s heading; ``d``: the decomposed control ``(rot1, trans, rot2)``.
+    """
     dx = nx - ox
     dy = ny - oy
     hx = c * dx + s * dy
@@ -784,12 +787,16 @@ def _pair_term(nx, ny, nt, ox, oy, ot, c, s, d, var, lv, feat, want_grad, g):  #
     th = math.hypot(hx, hy)
     r1h = math.atan2(hy, hx)
     r2h = ht - r1h
-    ea0 = _wrap(r1h - d[0])
-    ea1 = th - d[1]
-    ea2 = _wrap(r2h - d[2])
-    eb0 = _wrap(r1h + math.pi - d[0])
-    eb1 = -th - d[1]
-    eb2 = _wrap(r2h - math.pi - d[2])
+    return (
+        _wrap(r1h - d[0]), th - d[1], _wrap(r2h - d[2]),
+        _wrap(r1h + math.pi - d[0]), -th - d[1], _wrap(r2h - math.pi - d[2]), th,
+    )  # fmt: skip
+
+
+@njit(cache=True)
+def _pair_term(nx, ny, nt, ox, oy, ot, c, s, d, var, lv, feat, want_grad, g):  # pragma: no cover - compiled
+    """``log p(new | old, u)`` of one pair (see ``log_prob``); its alpha-gradient into ``g (4,)``."""
+    ea0, ea1, ea2, eb0, eb1, eb2, th = _pair_noise(nx, ny, nt, ox, oy, ot, c, s, d)
     ta = -0.5 * (_LOG_2PI + lv[0] + ea0 * ea0 / var[0])
     tb = -0.5 * (_LOG_2PI + lv[0] + eb0 * eb0 / var[0])
     ta += -0.5 * (_LOG_2PI + lv[1] + ea1 * ea1 / var[1])

@@ -39,14 +39,25 @@ from .motion import (
     _LOG_2PI,
     OdometryMotionModel,
     _as_pose_array,
+    _pair_noise,
     _pair_term,
-    _wrap,
     compose_increment,
 )
 
 Array = NDArray[np.float64]
 
 __all__ = ["OdometryKernel", "OdometryNoiseKernel"]
+
+
+@njit(cache=True, inline="always")
+def _lse(t, mx):  # pragma: no cover - compiled
+    """``log sum exp(t)`` given its maximum ``mx``."""
+    if mx == -np.inf:
+        return -np.inf
+    acc = 0.0
+    for j in range(t.shape[0]):
+        acc += math.exp(t[j] - mx)
+    return mx + math.log(acc)
 
 
 @njit(cache=True)
@@ -69,32 +80,13 @@ def _log_sum_kernel(new, old, logw, d, var, out):  # pragma: no cover - compiled
             t[j] = v
             if v > mx:
                 mx = v
-        if mx == -np.inf:
-            out[i] = -np.inf
-            continue
-        acc = 0.0
-        for j in range(m):
-            acc += math.exp(t[j] - mx)
-        out[i] = mx + math.log(acc)
+        out[i] = _lse(t, mx)
 
 
 @njit(cache=True, inline="always")
 def _noise_term(nx, ny, nt, ox, oy, ot, c, s, mu, prec, lnorm):  # pragma: no cover - compiled
     """``log q(new | old)`` of one pair: Gaussian noise ``N(mu, prec^-1)`` on ``(rot1, trans, rot2)``."""
-    dx = nx - ox
-    dy = ny - oy
-    hx = c * dx + s * dy
-    hy = -s * dx + c * dy
-    ht = _wrap(nt - ot)
-    th = math.hypot(hx, hy)
-    r1h = math.atan2(hy, hx)
-    r2h = ht - r1h
-    a0 = _wrap(r1h - mu[0])
-    a1 = th - mu[1]
-    a2 = _wrap(r2h - mu[2])
-    b0 = _wrap(r1h + math.pi - mu[0])
-    b1 = -th - mu[1]
-    b2 = _wrap(r2h - math.pi - mu[2])
+    a0, a1, a2, b0, b1, b2, th = _pair_noise(nx, ny, nt, ox, oy, ot, c, s, mu)
     qa = (
         prec[0, 0] * a0 * a0 + prec[1, 1] * a1 * a1 + prec[2, 2] * a2 * a2
         + 2.0 * (prec[0, 1] * a0 * a1 + prec[0, 2] * a0 * a2 + prec[1, 2] * a1 * a2)
@@ -125,13 +117,7 @@ def _noise_log_sum_kernel(new, old, logw, mus, prec, lnorm, out):  # pragma: no 
             t[j] = v
             if v > mx:
                 mx = v
-        if mx == -np.inf:
-            out[i] = -np.inf
-            continue
-        acc = 0.0
-        for j in range(m):
-            acc += math.exp(t[j] - mx)
-        out[i] = mx + math.log(acc)
+        out[i] = _lse(t, mx)
 
 
 @njit(cache=True)
