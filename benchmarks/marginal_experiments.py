@@ -836,17 +836,18 @@ def _simulate_patrol(
                 sign = math.copysign(1.0, head) if abs(head) > 0.5 else float(rng.choice([-1.0, 1.0]))
                 u = np.array([0.0, 0.0, sign * mag])
             left = 1 - left
-        elif left == 0 and abs(head) < 0.2:
-            left = int(rng.integers(1, 3 if short else 4))
-        elif left > 0:
-            rot1 = 0.3 * head + rng.normal() * 0.03
-            rot2 = 0.3 * head + rng.normal() * 0.03
-            trans = float(rng.uniform(0.1, 0.4))
-            u = np.array([trans * math.cos(rot1), trans * math.sin(rot1), wrap_angle(rot1 + rot2)])
-            left -= 1
         else:
-            turn_max = 0.4 if short else 0.8
-            u = np.array([0.0, 0.0, float(np.clip(head + rng.normal() * 0.1, -turn_max, turn_max))])
+            if left == 0 and abs(head) < 0.2:
+                left = int(rng.integers(1, 3 if short else 4))
+            if left > 0:
+                rot1 = 0.3 * head + rng.normal() * 0.03
+                rot2 = 0.3 * head + rng.normal() * 0.03
+                trans = float(rng.uniform(0.1, 0.4))
+                u = np.array([trans * math.cos(rot1), trans * math.sin(rot1), wrap_angle(rot1 + rot2)])
+                left -= 1
+            else:
+                turn_max = 0.4 if short else 0.8
+                u = np.array([0.0, 0.0, float(np.clip(head + rng.normal() * 0.1, -turn_max, turn_max))])
         new = motion.sample(pose[None], u, rng)[0]
         if unsafe(new):  # would enter a wall or obstacle: stay, pick another goal, turn next
             goal, left = new_goal(), 0  # (stop-turn: the spot turn stands for this step's turn)
