@@ -992,17 +992,20 @@ def cmd_robot_cd(args) -> dict:
     angles = np.linspace(-math.pi, math.pi, 36, endpoint=False)
     truth = RobotModel(RobotModel.pack(alpha, 0.10, z), _room(), angles, 8.0)
     rel, ses = [], []
-    for seed in range(args.seeds):
+    # --data-seeds: the data sets of `robot --data-seed S` themselves (scans drawn, so the same poses)
+    seeds = args.data_seeds if args.data_seeds else [1000 + k for k in range(args.seeds)]
+    for seed in seeds:
         us, _, poses = _simulate_robot(
-            args.T, truth, np.random.default_rng(1000 + seed), scans=False, motion_design=args.motion_design
-        )
+            args.T, truth, np.random.default_rng(seed), scans=bool(args.data_seeds),
+            motion_design=args.motion_design,
+        )  # fmt: skip
         a_hat, se = complete_data_alpha_mle(us, poses, alpha)
         rel.append(a_hat / alpha - 1.0)
         ses.append(se)
         print(f"seed {seed}: rel error {np.round(rel[-1], 3)}  rel SE {np.round(se, 3)}", flush=True)
     rel_a, se_a = np.array(rel), np.array(ses)
     out = {
-        "T": args.T, "seeds": args.seeds, "motion_design": args.motion_design,
+        "T": args.T, "seeds": seeds, "motion_design": args.motion_design,
         "rel_error": rel_a.tolist(), "rel_se": se_a.tolist(), "mean_rel_se": se_a.mean(axis=0).tolist(),
         "mean_rel_error": rel_a.mean(axis=0).tolist(), "sd_rel_error": rel_a.std(axis=0, ddof=1).tolist(),
         "frac_within_10pct": (np.abs(rel_a) <= 0.1).mean(axis=0).tolist(),
@@ -1282,6 +1285,8 @@ def main(argv=None) -> int:
     p = sub.add_parser("robot-cd", help="complete-data MLE of alpha over seeds (identifiability)")
     p.add_argument("--T", type=int, default=5000)
     p.add_argument("--seeds", type=int, default=20)
+    p.add_argument("--data-seeds", type=int, nargs="*", default=[], help="the data of robot --data-seed S")
+    p.add_argument("--tag", default="", help="write marginal_robot-cd<tag>.json")
     p.add_argument("--motion-design", default="stop-turn", choices=DESIGNS)
     p = sub.add_parser("semireal", help="beam model learned on the first half of a semi-real log")
     p.add_argument("--sites", nargs="+", default=["intel"])
@@ -1325,7 +1330,7 @@ def main(argv=None) -> int:
     res["total_wall_s"] = round(time.perf_counter() - t0, 1)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    tag = getattr(args, "tag", "") if args.cmd in ("filters", "robot", "robot-info") else ""
+    tag = getattr(args, "tag", "") if args.cmd in ("filters", "robot", "robot-info", "robot-cd") else ""
     (out / f"marginal_{args.cmd}{tag}.json").write_text(json.dumps(res, indent=1))
     return 0
 
