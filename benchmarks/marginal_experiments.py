@@ -43,6 +43,7 @@ from pfslam.filters.kernels_n2 import (
 )
 from pfslam.filters.marginal import MarginalParticleFilter
 from pfslam.filters.score import LinearGaussianAR1, MarginalScore, PathScore, PowerStep, recursive_mle
+from pfslam.models.odometry_kernel import OdometryKernel
 
 HERE = Path(__file__).resolve().parent
 LOG_2PI = math.log(2 * math.pi)
@@ -652,10 +653,8 @@ class RobotModel:
 
     # filter interface
     def transition(self, particles, u):
-        # the same draws and densities as a CallableKernel over mm.log_prob / mm.sample, plus the
-        # noise-space hooks of PilotProposal(space="noise")
-        from pfslam.models.odometry_kernel import OdometryKernel
-
+        # the draws and densities of mm.sample / mm.log_prob, plus the noise-space hooks of
+        # PilotProposal(space="noise")
         return OdometryKernel(self.motion, particles, u)
 
     def log_likelihood(self, particles, z):
@@ -1113,22 +1112,7 @@ def cmd_robot(args) -> dict:
     }  # fmt: skip
     for n, tv, ev, r, av, ra in zip(names, true_vec, est_vec, rel, avg_vec, rel_avg, strict=True):
         print(f"{n:10s} true {tv:.4f} final {ev:.4f} ({r:+.3f})  averaged {av:.4f} ({ra:+.3f})", flush=True)
-    if args.docs:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, axes = plt.subplots(3, 3, figsize=(11, 7), constrained_layout=True, sharex=True)
-        for k, ax in enumerate(axes.ravel()):
-            ax.plot(path[:, k], lw=1)
-            ax.axhline(avg_vec[k], color="r", lw=0.8, ls=":")
-            ax.axhline(true_vec[k], color="k", ls="--", lw=0.8)
-            ax.axhspan(0.9 * true_vec[k], 1.1 * true_vec[k], color="g", alpha=0.15)
-            ax.set_title(names[k])
-        for ax in axes[-1]:
-            ax.set_xlabel("step")
-        fig.savefig(Path(args.docs) / "marginal_robot_estimation.png", dpi=100)
+    # the figure of docs/ is drawn from several runs' JSON by `plot-robot`
     return out
 
 

@@ -167,9 +167,10 @@ class PilotProposal:
             lg = np.where(np.isfinite(lg), lg, -np.inf)
             lw, _ = log_normalize(_temper(lg, target, base=base) * lg + base)
             W = np.exp(lw)
-            if 1.0 / float(W @ W) < float(self.min_ess):
+            ess = 1.0 / float(W @ W)
+            if ess < float(self.min_ess):
                 break
-            mu, cov = _noise_regression(e, W, transition, idx, ang, self.conditional)
+            mu, cov = _noise_regression(e, W, ess, transition, idx, ang, self.conditional)
             cov = cov * c2
             cov = 0.5 * (cov + cov.T) + np.eye(3) * 1e-12 * max(float(np.trace(cov)), 1e-12)
             try:
@@ -233,21 +234,16 @@ class KernelMixture:
         lg = np.asarray(self.fitted.log_pdf(x, idx), dtype=np.float64)
         return np.logaddexp(math.log1p(-self.fraction) + lf, math.log(self.fraction) + lg)
 
-    def log_sum(self, x: Array, log_w: Array, *, method: str = "exact", rtol: float = 1e-4) -> Array:
-        """``log sum_j exp(log_w_j) q(x | x_j)``."""
-        lf = self.transition.log_sum(x, log_w, method=method, rtol=rtol)
-        lg = self.fitted.log_sum(x, log_w, method=method, rtol=rtol)
-        return np.logaddexp(math.log1p(-self.fraction) + lf, math.log(self.fraction) + lg)
-
 
 def _noise_regression(
-    e: Array, W: Array, transition: Any, idx: Array, ang: tuple[int, ...], conditional: bool
+    e: Array, W: Array, ess: float, transition: Any, idx: Array, ang: tuple[int, ...], conditional: bool
 ) -> tuple[Array, Array]:
-    """Mean (``(3,)`` or one per source ``(M, 3)``) and covariance of the weighted noise ``e``."""
+    """Mean (``(3,)`` or one per source ``(M, 3)``) and covariance of the weighted noise ``e``
+    (``ess``: that of ``W``)."""
     mu = W @ e
     r = e - mu
     src = getattr(transition, "sources", None)
-    if conditional and src is not None and 1.0 / float(W @ W) >= 10.0 * np.shape(src)[1]:
+    if conditional and src is not None and ess >= 10.0 * np.shape(src)[1]:
         xs = np.asarray(src, dtype=np.float64)
         xbar, dx = _circular_moments(xs[idx], W, ang)
         Sxx = (W[:, None] * dx).T @ dx
@@ -267,12 +263,11 @@ def _noise_regression(
     return mu, (W[:, None] * r).T @ r
 
 
-def _temper(lg: Array, target: float, base: Array | None = None) -> float:
+def _temper(lg: Array, target: float, base: Array) -> float:
     """Largest ``tau`` in ``(0, 1]`` with ESS of ``tau * lg + base`` at least ``target`` (bisection)."""
-    b = np.zeros_like(lg) if base is None else base
 
     def ess(tau: float) -> float:
-        lw, _ = log_normalize(tau * lg + b)
+        lw, _ = log_normalize(tau * lg + base)
         W = np.exp(lw)
         return 1.0 / float(W @ W)
 

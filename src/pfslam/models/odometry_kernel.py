@@ -84,19 +84,20 @@ def _log_sum_kernel(new, old, logw, d, var, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always")
-def _noise_term(nx, ny, nt, ox, oy, ot, c, s, mu, prec, lnorm):  # pragma: no cover - compiled
-    """``log q(new | old)`` of one pair: Gaussian noise ``N(mu, prec^-1)`` on ``(rot1, trans, rot2)``."""
-    a0, a1, a2, b0, b1, b2, th = _pair_noise(nx, ny, nt, ox, oy, ot, c, s, mu)
-    qa = (
+def _quad3(prec, a0, a1, a2):  # pragma: no cover - compiled
+    """``a^T prec a`` for a symmetric ``(3, 3)`` ``prec``."""
+    return (
         prec[0, 0] * a0 * a0 + prec[1, 1] * a1 * a1 + prec[2, 2] * a2 * a2
         + 2.0 * (prec[0, 1] * a0 * a1 + prec[0, 2] * a0 * a2 + prec[1, 2] * a1 * a2)
     )  # fmt: skip
-    qb = (
-        prec[0, 0] * b0 * b0 + prec[1, 1] * b1 * b1 + prec[2, 2] * b2 * b2
-        + 2.0 * (prec[0, 1] * b0 * b1 + prec[0, 2] * b0 * b2 + prec[1, 2] * b1 * b2)
-    )  # fmt: skip
-    ta = lnorm - 0.5 * qa
-    tb = lnorm - 0.5 * qb
+
+
+@njit(cache=True, inline="always")
+def _noise_term(nx, ny, nt, ox, oy, ot, c, s, mu, prec, lnorm):  # pragma: no cover - compiled
+    """``log q(new | old)`` of one pair: Gaussian noise ``N(mu, prec^-1)`` on ``(rot1, trans, rot2)``."""
+    a0, a1, a2, b0, b1, b2, th = _pair_noise(nx, ny, nt, ox, oy, ot, c, s, mu)
+    ta = lnorm - 0.5 * _quad3(prec, a0, a1, a2)
+    tb = lnorm - 0.5 * _quad3(prec, b0, b1, b2)
     hi = max(ta, tb)
     return hi + math.log1p(math.exp(min(ta, tb) - hi)) - math.log(max(th, _JAC_FLOOR))
 
