@@ -195,12 +195,15 @@ def make_filter(
     *,
     preset: str = "pfslam",
     laser_offset=(0.0, 0.0, 0.0),
-    injection: str = "uniform",
+    injection: str | None = None,
     **overrides,
 ) -> MCL:
     """The filter of every experiment (``laser_offset=None``: each scan's own offset, as in the
     simulated logs; the semi-real logs give laser poses, so there the robot frame is the laser frame;
-    ``injection``: augmented MCL's recovery particles, uniform or sensor-based)."""
+    ``injection``: augmented MCL's recovery particles, uniform or sensor-based; default sensor-based,
+    uniform for the textbook preset)."""
+    if injection is None:
+        injection = "uniform" if preset == "textbook" else "sensor"
     view = MapView.from_grid(grid, occupied_thresh=OCC_THRESH, free_thresh=FREE_THRESH)
     if preset == "textbook":
         kw = dict(TEXTBOOK)
@@ -312,7 +315,7 @@ def run_tracking(
     quiet: bool,
     preset: str = "pfslam",
     keep: dict | None = None,
-    injection: str = "uniform",
+    injection: str | None = None,
 ) -> dict:
     """Tracking from the first reference pose (``keep``, if given, receives the estimated poses)."""
     mcl = make_filter(grid, scans[0].max_range, preset=preset, injection=injection)
@@ -382,7 +385,7 @@ def run_tracking(
         "ms_per_update": 1000.0 * res.timings["total"] / max(1, res.timings["updates"]),
         "ms_per_update_median": 1000.0 * float(np.median(res.step_s[res.updated])),
         **cpu_stats(cpu),
-        "injection": injection,
+        "injection": mcl.injection,
         "timings_s": {k: v for k, v in res.timings.items() if isinstance(v, float)},
         "preset": preset,
         "params": (
@@ -422,7 +425,7 @@ def run_global(
     laser_offset=(0.0, 0.0, 0.0),
     subset: tuple[int, int] | None = None,
     use_fit_ref: bool = True,
-    injection: str = "uniform",
+    injection: str | None = None,
 ) -> dict:
     """Global localization from ``starts`` seeded starts (``subset = (a, b)``: only starts ``a .. b-1``
     of them, exactly as in the full run, to split a run over processes).  ``use_fit_ref``: reset the
@@ -490,7 +493,7 @@ def run_global(
         "p90_updates": float(np.percentile(conv, 90)) if conv else None,
         "wall_s": wall,
         **cpu_stats(cpu),
-        "injection": injection,
+        "injection": mcl.injection,
         "runs": results,
     }
     out["targets"] = {
@@ -517,7 +520,7 @@ def run_kidnap(
     score_every: int = 2,
     laser_offset=(0.0, 0.0, 0.0),
     subset: tuple[int, int] | None = None,
-    injection: str = "uniform",
+    injection: str | None = None,
 ) -> dict:
     """Kidnapped robot, ``starts`` seeded jumps (``subset = (a, b)``: only jumps ``a .. b-1``, the
     seeded draws of the others are still made so that every jump is the one of the full run)."""
@@ -578,7 +581,7 @@ def run_kidnap(
         "median_updates": float(np.median(rec_u)) if rec_u else None,
         "wall_s": wall,
         **cpu_stats(cpu),
-        "injection": injection,
+        "injection": mcl.injection,
         "runs": results,
     }
     out["targets"] = {"recovered>=90%": out["recovered_fraction"] >= 0.90}
@@ -764,8 +767,9 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--injection",
         choices=["uniform", "sensor"],
-        default="uniform",
-        help="augmented MCL random particles: uniform (Table 8.3) or from the sensor proposal",
+        default=None,
+        help="augmented MCL random particles: from the sensor proposal (default) or uniform (Table 8.3; "
+        "the default of --preset textbook)",
     )
     args = ap.parse_args(argv)
     subset = None if args.subset is None else tuple(int(v) for v in args.subset.split(":"))
@@ -852,7 +856,7 @@ def main(argv=None) -> int:
                 plot_kidnap(grid, runs, args.plot / f"{site}-kidnap-injection.png", title)
         out["map"] = {"resolution": grid.resolution, "shape": list(grid.shape), "build_s": t_map}
         tag = "" if args.preset == "pfslam" else f"-{args.preset}"
-        if args.injection != "uniform":
+        if args.injection is not None:
             tag += f"-{args.injection}"
         if subset is not None and args.experiment != "tracking":
             tag += f"-{subset[0]}-{subset[1]}"

@@ -234,7 +234,9 @@ def test_uniform_injection_is_unchanged(scenario):
 def test_cli_flag(scenario, tmp_path, capsys):
     """``pfslam localize --injection sensor``: a kidnapped log (scans 0-29, then 150-189 with the
     odometry rebased so that it shows no jump) is recovered: the last 10 poses within 0.2 m; the
-    summary records the option; with ``--filter marginal`` it is an input error."""
+    summary records the option; with ``--filter marginal`` it is an input error.  Without the flag the
+    standard filter injects from the sensor proposal (the same run, pose for pose), the marginal one
+    uniformly."""
 
     scans = list(scenario.scans[:30])
     anchor = scenario.odom[29]
@@ -267,3 +269,34 @@ def test_cli_flag(scenario, tmp_path, capsys):
     assert s["parameters"]["injection"] == "sensor"
     rc = main([*base, "--out", str(tmp_path / "o2"), *opts, "--filter", "marginal"])
     assert rc == 2 and "--injection" in capsys.readouterr().err
+    rc = main([*base, "--out", str(tmp_path / "o3"), *opts[:-2]])
+    assert rc == 0
+    assert json.loads((tmp_path / "o3" / "summary.json").read_text())["parameters"]["injection"] == "sensor"
+    np.testing.assert_array_equal(read_tum(tmp_path / "o3" / "trajectory.tum")[1], poses)
+    mopts = [o for o in opts[:-2] if o not in ("--kld", "300:2000")] + ["--particles", "100"]
+    rc = main([*base, "--out", str(tmp_path / "o4"), *mopts, "--filter", "marginal"])
+    assert rc == 0
+    assert json.loads((tmp_path / "o4" / "summary.json").read_text())["parameters"]["injection"] == "uniform"
+
+
+def test_seeds_put_a_mode_where_the_belief_is_close(scenario):
+    """A search of only 20 uniform candidates (about 0.2 per m^2: it does not find the true pose) finds
+    it when seeded with a pose 0.3 m and 4 deg off: its best mode is then within 5 cm and 1 deg of the
+    truth for each of 12 scans, and explains the scan as well as the true pose does (within 0.1).  Seeds
+    are refined like candidates (the search draws the same uniform candidates with and without them)."""
+    inj = injector(scenario, candidates=20, keep=5)
+    near = 0
+    for k in range(5, 200, 17):
+        s = scenario.scans[k]
+        off = compose(scenario.true[k], np.array([0.2, -0.2, math.radians(4.0)]))
+        plain, _ = inj.search(s.ranges, s.angles, s.max_range, np.zeros(3), np.random.default_rng(k))
+        modes, ll = inj.search(
+            s.ranges, s.angles, s.max_range, np.zeros(3), np.random.default_rng(k), seeds=off[None]
+        )
+        d = between(scenario.true[k], modes[0])
+        near += bool(math.hypot(d[0], d[1]) < 0.05 and abs(d[2]) < math.radians(1.0))
+        ll_true = inj.loglik(scenario.true[k], s.ranges, s.angles, s.max_range, np.zeros(3))[0]
+        assert ll[0] >= ll_true - 0.1
+        dp = between(scenario.true[k], plain)
+        assert not np.any((np.hypot(dp[:, 0], dp[:, 1]) < 0.05) & (np.abs(dp[:, 2]) < math.radians(1.0)))
+    assert near == 12

@@ -96,9 +96,10 @@ def register(sub) -> None:
     p.add_argument(
         "--injection",
         choices=["uniform", "sensor"],
-        default="uniform",
-        help="recovery particles uniform over free space (default) or drawn where the scan fits "
-        "(sensor resetting / Mixture MCL; --filter standard)",
+        default=None,
+        help="recovery particles drawn where the scan fits (sensor resetting / Mixture MCL; the default "
+        "with --filter standard) or uniform over free space (Table 8.3; the default and the only choice "
+        "with --filter marginal)",
     )
     p.add_argument(
         "--odom",
@@ -248,6 +249,8 @@ def run(args) -> int:
         raise InputError(f"--particles: expected a positive integer, found {args.particles}")
     if args.beams < 1:
         raise InputError(f"--beams: expected a positive integer, found {args.beams}")
+    if args.injection is None:
+        args.injection = "sensor" if args.filter == "standard" else "uniform"
     if args.injection != "uniform" and args.filter != "standard":
         raise InputError(f"--injection {args.injection}: supported by --filter standard only")
     if not 0 <= args.proposal_fraction < 1:

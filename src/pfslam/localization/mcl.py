@@ -351,6 +351,11 @@ class MCL:
         belief (smoothed likelihood); the rest of the injected particles are uniform.  A false alarm
         (clutter, people) then does not copy a look-alike place into the particle set, while after a
         kidnapping or a wrong convergence the true place fits better than the belief and is used.
+    inject_seeds : int
+        ``"sensor"``: the belief's most probable particles refined as candidate poses besides the
+        uniform ones (10; 0: uniform candidates only).  When a drifted belief fits a scan poorly, the
+        place it drifted from then competes with the look-alikes of a finite uniform search (on
+        Freiburg campus, without seeds, tracking once jumped to a place 102.6 m away).
     extra_noise : sequence of (fraction, sigma_xy, sigma_theta), optional
         Extra Gaussian noise added after the motion model to disjoint fractions of the particles at
         each update: a scale mixture that gives the motion model heavier tails than the Gaussian
@@ -403,6 +408,7 @@ class MCL:
         inject_uniform: float = 0.1,
         inject_sigma: tuple[float, float] = (0.1, math.radians(2.0)),
         inject_better: bool = True,
+        inject_seeds: int = 10,
         fit_ref: float | None = None,
         extra_noise: Iterable[tuple[float, float, float]] | None = None,
         odom_jump: float | None = 3.0,
@@ -520,6 +526,9 @@ class MCL:
             raise ValueError(f"MCL: injection must be 'uniform' or 'sensor', got {injection!r}")
         self.injection = injection
         self.inject_better = bool(inject_better)
+        if isinstance(inject_seeds, bool) or int(inject_seeds) != inject_seeds or inject_seeds < 0:
+            raise ValueError(f"MCL: inject_seeds must be an integer >= 0, got {inject_seeds!r}")
+        self.inject_seeds = int(inject_seeds)
         self.injector = None
         if injection == "sensor":
             from .sensor_injection import SensorInjector
@@ -938,7 +947,7 @@ class MCL:
             mask = np.zeros(n, dtype=bool)
             if n_inj == 0:
                 return np.ascontiguousarray(particles[idx]), mask, idx
-            rand = self._random_poses(n_inj, rng, scan, particles[int(np.argmax(w))])
+            rand = self._random_poses(n_inj, rng, scan, particles, w)
             mask[n - n_inj :] = True
             parent = np.concatenate([idx, np.zeros(n_inj, dtype=np.int64)])
             return np.ascontiguousarray(np.concatenate([particles[idx], rand])), mask, parent
@@ -948,7 +957,7 @@ class MCL:
         if p_inject > 0:
             u_inj = rng.random(n_max)
             inj_mask = u_inj < p_inject
-            pool = self._random_poses(int(inj_mask.sum()), rng, scan, particles[int(np.argmax(w))])
+            pool = self._random_poses(int(inj_mask.sum()), rng, scan, particles, w)
             (pkeys, poolkeys), nk = dense_bin_keys(particles, pool, bin_xy=k.bin_xy, bin_theta=k.bin_theta)
             rkeys = np.zeros(n_max, dtype=np.int64)
             rkeys[inj_mask] = poolkeys
@@ -995,16 +1004,20 @@ class MCL:
             parent,
         )
 
-    def _random_poses(self, n: int, rng: np.random.Generator, scan, best: Array) -> Array:
+    def _random_poses(self, n: int, rng: np.random.Generator, scan, particles: Array, w: Array) -> Array:
         """The ``n`` random poses of augmented MCL: uniform (Table 8.3) or from the sensor proposal,
-        whose modes must explain the scan better than the belief's best particle ``best (3,)``."""
+        whose modes must explain the scan better than the belief's best particle, and whose search is
+        seeded with the belief's ``inject_seeds`` most probable ``particles (N, 3)`` (weights ``w``)."""
         if self.injector is None or scan is None or n == 0:
             return uniform_free_poses(self.view, n, rng, cells=self._inject_cells)
         r = np.asarray(scan.ranges, dtype=np.float64)
         a = np.asarray(scan.angles, dtype=np.float64)
         zmax, off = float(scan.max_range), self._offset(scan)
+        best = particles[int(np.argmax(w))]
         bar = float(self.injector.loglik(best, r, a, zmax, off)[0]) if self.inject_better else None
-        return self.injector.draw(n, r, a, zmax, off, rng, better_than=bar)
+        k = min(self.inject_seeds, w.shape[0])
+        seeds = particles[np.argsort(-w, kind="stable")[:k]] if k else None
+        return self.injector.draw(n, r, a, zmax, off, rng, better_than=bar, seeds=seeds)
 
     # ------------------------------------------------------------------------------------- run
 

@@ -327,7 +327,13 @@ class SensorInjector:
     # ------------------------------------------------------------------------------------ search
 
     def search(
-        self, ranges: Array, angles: Array, z_max: float, offset: Array, rng: np.random.Generator
+        self,
+        ranges: Array,
+        angles: Array,
+        z_max: float,
+        offset: Array,
+        rng: np.random.Generator,
+        seeds: Array | None = None,
     ) -> tuple[Array, Array]:
         """Modes of the sensor proposal for one scan: robot poses ``(K, 3)`` and their refined
         log-likelihoods ``(K,)`` (best first; ``K <= keep``, ``K = 0`` if no beam is usable).
@@ -341,6 +347,9 @@ class SensorInjector:
         offset : ndarray, shape (3,)
             Laser pose in the robot frame.
         rng : numpy.random.Generator
+        seeds : ndarray, shape (S, 3), optional
+            Robot poses refined together with the best uniform candidates (normally the belief's
+            most probable particles: see :meth:`draw`).
         """
         r = np.asarray(ranges, dtype=np.float64)
         a = np.asarray(angles, dtype=np.float64)
@@ -356,7 +365,10 @@ class SensorInjector:
         best = np.argpartition(-s, k - 1)[:k] if k < s.shape[0] else np.arange(s.shape[0])
         # 2. hill climbing on the full-resolution likelihood field (robot poses)
         rr, aa = self.refine_beams(r, a, z_max)
-        poses, ll = self.refine(cand[best], rr, aa, z_max, off)
+        start = cand[best]
+        if seeds is not None and len(seeds):
+            start = np.concatenate([np.asarray(seeds, dtype=np.float64).reshape(-1, 3), start])
+        poses, ll = self.refine(start, rr, aa, z_max, off)
         # 3. non-maximum suppression (0.5 m, 10 deg bins), best first
         order = np.argsort(-ll, kind="stable")
         poses, ll = poses[order], ll[order]
@@ -431,6 +443,7 @@ class SensorInjector:
         rng: np.random.Generator,
         *,
         better_than: float | None = None,
+        seeds: Array | None = None,
     ) -> Array:
         """``n`` injected robot poses ``(n, 3)``: a fraction ``uniform`` uniform over free space, the
         rest around the modes of :meth:`search` (all uniform when no mode is found).
@@ -440,12 +453,20 @@ class SensorInjector:
         than the belief already does is not evidence of a kidnapping (its posterior odds against the
         belief are below the prior odds of one), so a false alarm -- a scan that fits badly because of
         clutter or people -- injects uniform poses as Table 8.3 does, not copies of a look-alike place.
+
+        ``seeds (S, 3)``: poses refined as candidates besides the uniform ones, normally the belief's
+        most probable particles.  The dual proposal ``u(x) p(z_t | x)`` of Mixture MCL is weighed by the
+        predicted belief; this search does not evaluate that density, but seeding it with the belief
+        puts a mode wherever the belief is close to a pose that explains the scan.  When the belief has
+        drifted (a stretch that fits poorly, short of a kidnapping), the place it drifted from then
+        competes among the modes, instead of only the look-alikes a finite uniform search finds
+        elsewhere on a large map.
         """
         if n < 0:
             raise ValueError(f"SensorInjector.draw: n must be >= 0, got {n}")
         if n == 0:
             return np.zeros((0, 3))
-        modes, ll = self.search(ranges, angles, z_max, offset, rng)
+        modes, ll = self.search(ranges, angles, z_max, offset, rng, seeds=seeds)
         if better_than is not None:
             modes = modes[ll > better_than]
         n_uni = n if modes.shape[0] == 0 else int(rng.binomial(n, self.uniform))
