@@ -229,7 +229,8 @@ def main(argv: list[str] | None = None) -> int:
         if "relations_graph" in r:
             rg = r["relations_graph"]
             short["rel_graph"] = (
-                f"{rg['trans_mean']:.4f} +- {rg['trans_std']:.4f} m, max {rg['trans_max']:.3f}"
+                f"{rg['trans_mean']:.4f} +- {rg['trans_std']:.4f} m, max {rg['trans_max']:.3f}, "
+                f"{rg['rot_mean_deg']:.3f} deg, >0.3m: {rg['n_over_0.3m']}"
             )
         if "ate" in r:
             short["ate_rmse"] = r["ate"]["ate_rmse"]
