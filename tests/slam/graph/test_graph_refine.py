@@ -144,3 +144,28 @@ def test_bad_inputs(office_run):
         RefineParams(resolution=0.0)
     with pytest.raises(ValueError):
         RefineParams(robust="tukey")
+
+
+def test_odometry_guess_repairs_a_gross_turn_of_the_initial_trajectory(office_run, refined):
+    """An initial trajectory (the odometry) given a 12 deg turn at one scan of the first lap, as a grid
+    SLAM update fooled by a look-alike makes: the odometry edge there, matched from the scans' own
+    odometry increment (``odometry_guess``, the default), loses the turn, and the result is as good as
+    from the odometry itself (ATE RMSE < 0.05 m; measured equal to within 1 mm); matched only from the
+    initial increment (0.15 rad window) the turn stays in the graph."""
+    import dataclasses
+
+    from pfslam.geometry import compose
+
+    r = office_run
+    k0 = 60
+    bad = r.odom_poses.copy()
+    bad[k0:] = compose(bad[k0 - 1], compose(np.array([0.0, 0.0, np.radians(12.0)]),
+                                            between(r.odom_poses[k0 - 1], r.odom_poses[k0:])))  # fmt: skip
+    a_ref = ate(r.timestamps, refined[0], r.timestamps, r.true_poses).summary()["ate_rmse"]
+    with_guess, _ = refine_trajectory(r.scans, bad, params=PARAMS)
+    a1 = ate(r.timestamps, with_guess, r.timestamps, r.true_poses).summary()["ate_rmse"]
+    assert a1 < 0.05 and abs(a1 - a_ref) < 0.01
+    off = dataclasses.replace(PARAMS, odometry_guess=False)
+    without, _ = refine_trajectory(r.scans, bad, params=off)
+    a2 = ate(r.timestamps, without, r.timestamps, r.true_poses).summary()["ate_rmse"]
+    assert a2 > 2 * a1 + 0.02

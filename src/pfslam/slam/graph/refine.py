@@ -93,6 +93,12 @@ class RefineParams:
         Search window of the odometry match [m, rad].
     odom_min_score : float
         Least score of an odometry match.
+    odometry_guess : bool
+        Where the scans' own odometry increment between two keyframes differs from the initial
+        trajectory's by more than the odometry window, also match from it and keep the better match
+        (True).  A SLAM filter's trajectory given as the initial one can hold a gross error (a grid
+        SLAM update turned 10-15 degrees by a look-alike); its increment then puts the window off the
+        true motion, and the edge would keep the error.  From raw odometry the two are the same.
     odom_unique_distance, odom_unique_angle : float
         Second modes of an odometry match are looked for this far from the best [m, rad] (inside its
         small window: a corridor that does not fix the motion along it fails the uniqueness test).
@@ -150,6 +156,7 @@ class RefineParams:
     odom_window_xy: float = 0.3
     odom_window_theta: float = 0.15
     odom_min_score: float = 0.5
+    odometry_guess: bool = True
     odom_unique_distance: float = 0.15
     odom_unique_angle: float = 0.05
     odom_sigma_xy: float = 0.1
@@ -449,6 +456,7 @@ def refine_trajectory(
     kf = keyframe_indices(P0, p.keyframe_distance, p.keyframe_angle)
     N = kf.shape[0]
     init = P0[kf]
+    odo = np.array([scans[k].odom_pose for k in kf], dtype=np.float64).reshape(N, 3)
     pts = [scan_points(scans[k], max_range=p.match_range, spacing=p.point_spacing) for k in kf]
     refs = [
         reference_points(scans[k], max_range=p.match_range, max_gap=p.ref_max_gap, spacing=p.resolution)
@@ -466,26 +474,37 @@ def refine_trajectory(
     for j in range(1, N):
         if callback is not None:
             callback(j, N, len(loops))
-        # odometry edge j-1 -> j
+        # odometry edge j-1 -> j: matched from the initial trajectory's increment and, where the raw
+        # odometry's increment lies outside that window, from the odometry's too (the better match wins)
         z0 = between(init[j - 1], init[j])
-        guess = compose(est[j - 1], z0)
         z, info = z0, None
         ref = range(max(0, j - p.odom_submap), j)
         if pts[j].shape[0] >= p.min_points:
-            m = _match(
-                refs,
-                est,
-                ref,
-                pts[j],
-                guess,
-                p.odom_window_xy,
-                p.odom_window_theta,
-                p,
-                match_reach,
-                (p.odom_unique_distance, p.odom_unique_angle),
-            )
-            if m is not None and m.score >= p.odom_min_score and m.second <= p.max_ambiguity * m.score:
-                z = between(est[j - 1], m.pose)
+            guesses = [z0]
+            if p.odometry_guess:
+                zo = between(odo[j - 1], odo[j])
+                dz = between(z0, zo)
+                if math.hypot(dz[0], dz[1]) > p.odom_window_xy or abs(dz[2]) > p.odom_window_theta:
+                    guesses.append(zo)
+            best = None
+            for zg in guesses:
+                m = _match(
+                    refs,
+                    est,
+                    ref,
+                    pts[j],
+                    compose(est[j - 1], zg),
+                    p.odom_window_xy,
+                    p.odom_window_theta,
+                    p,
+                    match_reach,
+                    (p.odom_unique_distance, p.odom_unique_angle),
+                )
+                ok = m is not None and m.score >= p.odom_min_score and m.second <= p.max_ambiguity * m.score
+                if ok and (best is None or m.score > best.score):
+                    best = m
+            if best is not None:
+                z = between(est[j - 1], best.pose)
                 info = _info(p.match_sigma_xy, p.match_sigma_theta)
                 n_odo += 1
         if info is None:
