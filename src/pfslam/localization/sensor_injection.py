@@ -20,8 +20,9 @@ particles instead from a *dual* proposal ``q(x | z_t)`` proportional to the meas
    optimistic score, so a candidate near the true pose is not lost to quantization), the table padded
    by ``max_range`` so that a look-up is one integer addition (beam offsets precomputed for 1024
    headings) -- :func:`candidate_score_kernel`, one numba loop over millions of candidates;
-3. the ``keep`` best are refined by hill climbing (steps in x, y and heading, halved when no step
-   improves) on the full-resolution bilinear likelihood field of the smoothed (coarse) sensor model,
+3. the ``4 keep`` best, and the belief's most probable particles when given as ``seeds``, are refined
+   by hill climbing (steps in x, y and heading, halved when no step improves) on the full-resolution
+   bilinear likelihood field of the smoothed (coarse) sensor model,
    with up to ``4 * beams`` beams; refined poses closer than 0.5 m and 10 deg to a better one are
    dropped (non-maximum suppression), leaving up to ``keep`` modes;
 4. modes that do not explain the scan better than the belief's best particle (same model and beams)
