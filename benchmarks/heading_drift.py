@@ -24,8 +24,9 @@ import numpy as np
 
 def heading_steps(ref: np.ndarray, est: np.ndarray) -> np.ndarray:
     """Per-step heading error ``(T-1,)`` [rad] of ``est (T, 3)`` against ``ref (T, 3)``."""
-    d = np.diff(est[:, 2]) - np.diff(ref[:, 2])
-    return np.angle(np.exp(1j * d))
+    from pfslam.geometry.se2 import angle_diff
+
+    return angle_diff(np.diff(est[:, 2]), np.diff(ref[:, 2]))
 
 
 def main(argv=None) -> int:
