@@ -46,7 +46,7 @@ ALGOS = ("ekf", "fastslam1", "fastslam2", "fastslam2-unknown")
 BOUND = "localization-true-map"
 
 
-def _make(algo: str, n_particles: int, existence_hit: int = 1):
+def _make(algo: str, n_particles: int, existence_hit: int = 1, new_landmark: float | None = None):
     from pfslam.slam.ekf_slam import EKFSLAM
     from pfslam.slam.fastslam import FastSLAM
 
@@ -61,6 +61,7 @@ def _make(algo: str, n_particles: int, existence_hit: int = 1):
         n_particles=n_particles,
         unknown_association=unknown,
         existence_hit=existence_hit if unknown else 1,
+        **({"new_landmark": new_landmark} if unknown and new_landmark is not None else {}),
     )
 
 
@@ -124,7 +125,7 @@ def mrclam(args) -> dict:
                 n_seeds = 1 if algo.startswith("ekf") else args.seeds
                 seeds = list(range(args.seed, args.seed + n_seeds))
                 for seed in seeds:
-                    slam = _make(algo, args.particles, args.existence_hit)
+                    slam = _make(algo, args.particles, args.existence_hit, args.new_landmark)
                     t0 = time.perf_counter()
                     c0 = time.thread_time()
                     res = _run(slam, log, seed)
@@ -176,6 +177,7 @@ def mrclam(args) -> dict:
         "seed": args.seed,
         "seeds": args.seeds,
         "existence_hit": args.existence_hit,
+        "new_landmark": args.new_landmark,
     }
 
 
@@ -233,7 +235,10 @@ def victoria(args) -> dict:
     out = {"steps": int(log.n_steps), "detections": int(log.n_observations), "runs": {}}
     algos = [("ekf", EKFSLAM(unknown_association=True, prune=True))]
     if args.fastslam:
-        algos.append(("fastslam2", FastSLAM(version=2, n_particles=args.particles, unknown_association=True)))
+        extra = {} if args.new_landmark is None else {"new_landmark": args.new_landmark}
+        algos.append(
+            ("fastslam2", FastSLAM(version=2, n_particles=args.particles, unknown_association=True, **extra))
+        )
     fig, axes = plt.subplots(1, len(algos), figsize=(8 * len(algos), 8), squeeze=False)
     for (name, slam), ax in zip(algos, axes[0]):
         t0 = time.perf_counter()
@@ -331,6 +336,13 @@ def main(argv=None) -> int:
     ap.add_argument("--algorithms", default=",".join(ALGOS))
     ap.add_argument("--fastslam", action="store_true", help="victoria: also run FastSLAM 2.0")
     ap.add_argument("--seeds", type=int, default=1, help="mrclam: FastSLAM runs per robot, from --seed")
+    ap.add_argument(
+        "--new-landmark",
+        type=float,
+        default=None,
+        help="FastSLAM, unknown association: chi-square quantile of the new-landmark gate (default "
+        "FastSLAMConfig's, 0.999)",
+    )
     ap.add_argument(
         "--existence-hit", type=int, default=4, help="mrclam, unknown association: existence counter step"
     )

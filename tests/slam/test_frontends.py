@@ -321,3 +321,17 @@ def test_cli_writes_outputs(dataset_path, tmp_path):
     assert rc == 2
     bad = ["slam", "fastslam2", str(folder), "--unknown-association", "--existence-hit", "0"]
     assert main([*bad, "--out", str(out), "--quiet"]) == 2
+
+
+def test_cli_new_landmark_gate(dataset_path, tmp_path):
+    from pfslam.cli.main import main
+
+    folder = dataset_path("landmarks/mrclam/raw/MRCLAM_Dataset6")
+    out = tmp_path / "run"
+    base = ["slam", "fastslam2", str(folder), "--unknown-association", "--max-steps", "100", "--particles", "5"]
+    assert main([*base, "--new-landmark", "0.999999", "--out", str(out), "--quiet"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["parameters"]["new_landmark"] == 0.999999
+    assert summary["parameters"]["unknown_association"] is True
+    # outside (0, 1): a clear error (exit status 2), not a traceback
+    assert main([*base, "--new-landmark", "1.5", "--out", str(tmp_path / "bad"), "--quiet"]) == 2

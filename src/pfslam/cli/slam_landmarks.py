@@ -60,6 +60,15 @@ def register(algos) -> None:
                 help="unknown association: existence counter increment per sighting (default 1; the "
                 "MRCLAM figures use 4)",
             )
+            p.add_argument(
+                "--new-landmark",
+                type=float,
+                default=None,
+                help="chi-square quantile of the association gate beyond which a sighting starts a landmark; "
+                "it also sets the new-landmark density (default 0.999; with unknown association 0.999999 "
+                "suits a closed arena whose few landmarks are all seen again, such as MRCLAM, and breaks "
+                "Victoria Park)",
+            )
         p.set_defaults(func=run, slam_algorithm=name)
 
 
@@ -110,11 +119,17 @@ def run(args) -> int:
             raise InputError(f"--particles: expected a number >= 1, found {args.particles}")
         if args.existence_hit < 1:
             raise InputError(f"--existence-hit: expected a number >= 1, found {args.existence_hit}")
+        extra = {}
+        if args.new_landmark is not None:
+            if not 0.0 < args.new_landmark < 1.0:
+                raise InputError(f"--new-landmark: expected a quantile in (0, 1), found {args.new_landmark}")
+            extra["new_landmark"] = args.new_landmark
         slam = FastSLAM(
             version=1 if algo == "fastslam1" else 2,
             n_particles=args.particles,
             unknown_association=unknown,
             existence_hit=args.existence_hit,
+            **extra,
         )
 
         def runner(lg, progress=None):
