@@ -60,6 +60,7 @@ from pfslam.datasets.laserlogs import open_laser_log, semi_real
 from pfslam.datasets.tum import read_tum
 from pfslam.geometry import between, compose
 from pfslam.localization import MCL, KLDConfig, MapView
+from pfslam.localization.sensors import FieldParams
 from pfslam.maps import OccupancyGrid
 from pfslam.models.likelihood_field import LikelihoodFieldModel
 from pfslam.models.motion import OdometryMotionModel
@@ -86,6 +87,9 @@ TRACKING = dict(
 )
 ALPHA = (0.05, 0.005, 0.02, 0.005)
 SIGMA_HIT = 0.05
+#: Beam skipping of the fine likelihood field (``FieldParams.beam_skip``, metres; 0: off; ROS AMCL's
+#: ``beam_skip_distance``, with its threshold 0.3 and error threshold 0.9); ``--beam-skip``.
+BEAM_SKIP = 0.5
 #: Smoothed likelihood field used while the belief is not converged (global localization, recovery).
 SIGMA_COARSE = 0.3
 #: KLD error bound for the global and kidnap experiments (bins 0.5 m x 10 deg, z = 2.326).
@@ -196,12 +200,14 @@ def make_filter(
     preset: str = "pfslam",
     laser_offset=(0.0, 0.0, 0.0),
     injection: str | None = None,
+    beam_skip: float | None = None,
     **overrides,
 ) -> MCL:
     """The filter of every experiment (``laser_offset=None``: each scan's own offset, as in the
     simulated logs; the semi-real logs give laser poses, so there the robot frame is the laser frame;
     ``injection``: augmented MCL's recovery particles, uniform or sensor-based; default sensor-based,
-    uniform for the textbook preset)."""
+    uniform for the textbook preset; ``beam_skip``: :data:`BEAM_SKIP` by default, none for the textbook
+    preset)."""
     if injection is None:
         injection = "uniform" if preset == "textbook" else "sensor"
     view = MapView.from_grid(grid, occupied_thresh=OCC_THRESH, free_thresh=FREE_THRESH)
@@ -214,6 +220,11 @@ def make_filter(
     kw = dict(TRACKING)
     kw.update(overrides)
     sensor = LikelihoodFieldModel(sigma_hit=SIGMA_HIT, z_hit=0.95, z_rand=0.05, max_range=max_range)
+    skip = BEAM_SKIP if beam_skip is None else float(beam_skip)
+    if skip > 0:
+        sensor = FieldParams(
+            sigma_hit=SIGMA_HIT, z_hit=0.95, z_rand=0.05, max_range=max_range, beam_skip=skip
+        )
     coarse = LikelihoodFieldModel(sigma_hit=SIGMA_COARSE, z_hit=0.95, z_rand=0.05, max_range=max_range)
     return MCL(
         view,
@@ -726,6 +737,7 @@ def plot_kidnap(grid: OccupancyGrid, runs: list[dict], path: Path, title: str) -
 
 
 def main(argv=None) -> int:
+    global BEAM_SKIP
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--site", default="intel", help=f"one of {', '.join(SITES)} or 'all'")
     ap.add_argument("--experiment", default="tracking", choices=["tracking", "global", "kidnap"])
@@ -741,6 +753,9 @@ def main(argv=None) -> int:
     ap.add_argument("--resolution", type=float, default=None, help="map cell size (default: pick_resolution)")
     ap.add_argument("--data", default=None, help="data root (default: $PFSLAM_DATA or ../shared/datasets)")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/mcl"))
+    ap.add_argument(
+        "--beam-skip", type=float, default=BEAM_SKIP, help=f"beam skipping distance [m] (0: off; {BEAM_SKIP})"
+    )
     ap.add_argument("--quiet", action="store_true")
     ap.add_argument(
         "--preset",
@@ -772,6 +787,7 @@ def main(argv=None) -> int:
         "the default of --preset textbook)",
     )
     args = ap.parse_args(argv)
+    BEAM_SKIP = float(args.beam_skip)
     subset = None if args.subset is None else tuple(int(v) for v in args.subset.split(":"))
     sites = SITES if args.site == "all" else [args.site]
     args.out.mkdir(parents=True, exist_ok=True)

@@ -92,7 +92,11 @@ def main(argv=None) -> int:
     ap.add_argument("--n-max", type=int, default=50000)
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/mcl"))
     ap.add_argument("--quiet", action="store_true")
+    ap.add_argument(
+        "--beam-skip", type=float, default=mx.BEAM_SKIP, help="beam skipping distance [m] (0: off)"
+    )
     args = ap.parse_args(argv)
+    mx.BEAM_SKIP = float(args.beam_skip)
     args.out.mkdir(parents=True, exist_ok=True)
     per_world = []
     for w in args.worlds:

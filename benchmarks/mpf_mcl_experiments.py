@@ -59,7 +59,7 @@ def make(kind: str, grid, max_range: float, n: int, kld: KLDConfig | None = None
     """A filter of one of :data:`FILTERS` with ``n`` particles (the tracking setting otherwise)."""
     if kind == "standard":
         # uniform recovery particles, as when the MPF-MCL figures of BENCHMARKS.md were measured
-        return mx.make_filter(grid, max_range, n_particles=n, kld=kld, injection="uniform")
+        return mx.make_filter(grid, max_range, n_particles=n, kld=kld, injection="uniform", beam_skip=0.0)
     view = MapView.from_grid(grid, occupied_thresh=mx.OCC_THRESH, free_thresh=mx.FREE_THRESH)
     kw = dict(mx.TRACKING)
     extra = tuple(tuple(c) for c in kw.pop("extra_noise"))

@@ -61,6 +61,7 @@ def test_tracking_run_writes_every_output(files, scenario):
     assert np.median(e) < 0.02 and e.max() < 0.08
     s = json.loads((out / "summary.json").read_text())
     assert s["scans"] == n and s["updates"] == n
+    assert s["parameters"]["beam_skip"] == 0.5  # the standard filter's default
     assert s["particles"]["final"] == 400
     assert s["errors"]["matched"] == n and s["errors"]["pos_median_m"] < 0.02
     assert s["convergence"]["first_converged_scan"] == 0
@@ -131,6 +132,8 @@ def test_missing_map_image_is_a_clear_error(files, tmp_path, capsys):
         (["--kld", "5000:100"], "--kld"),
         (["--animate", "x.mp4"], "--animate"),
         (["--global", "--initial-pose", "0,0,0"], "exclude"),
+        (["--beam-skip", "-1"], "--beam-skip"),
+        (["--model", "beam", "--beam-skip", "0.5"], "--beam-skip"),
     ],
 )
 def test_bad_options(files, tmp_path, capsys, argv, msg):

@@ -102,6 +102,16 @@ def register(sub) -> None:
         "with --filter marginal)",
     )
     p.add_argument(
+        "--beam-skip",
+        type=float,
+        default=None,
+        metavar="METRES",
+        help="likelihood field: leave out beams whose end point is this far from every obstacle for "
+        "more than 70 %% of the particles, unless 90 %% of the beams would be left out (ROS AMCL's beam "
+        "skipping, against people and other things the map does not hold; default 0.5 with --filter "
+        "standard, 0 = off)",
+    )
+    p.add_argument(
         "--odom",
         choices=["odom", "laser"],
         default="odom",
@@ -137,6 +147,12 @@ def _models(args, max_range: float):
     if args.model == "likelihood":
         s = 0.05 if args.sigma is None else args.sigma
         fine = LikelihoodFieldModel(sigma_hit=s, z_hit=0.95, z_rand=0.05, max_range=max_range)
+        if args.beam_skip:
+            from pfslam.localization.sensors import FieldParams
+
+            fine = FieldParams(
+                sigma_hit=s, z_hit=0.95, z_rand=0.05, max_range=max_range, beam_skip=args.beam_skip
+            )
         coarse = LikelihoodFieldModel(sigma_hit=max(0.3, s), z_hit=0.95, z_rand=0.05, max_range=max_range)
     else:
         s = 0.1 if args.sigma is None else args.sigma
@@ -253,6 +269,12 @@ def run(args) -> int:
         args.injection = "sensor" if args.filter == "standard" else "uniform"
     if args.injection != "uniform" and args.filter != "standard":
         raise InputError(f"--injection {args.injection}: supported by --filter standard only")
+    if args.beam_skip is None:
+        args.beam_skip = 0.5 if (args.filter == "standard" and args.model == "likelihood") else 0.0
+    if not args.beam_skip >= 0:
+        raise InputError(f"--beam-skip: expected a distance >= 0 (0: off), found {args.beam_skip}")
+    if args.beam_skip and args.model != "likelihood":
+        raise InputError("--beam-skip: supported with --model likelihood only")
     if not 0 <= args.proposal_fraction < 1:
         raise InputError(f"--proposal-fraction: expected a number in [0, 1), found {args.proposal_fraction}")
     kld = None
@@ -398,6 +420,7 @@ def run(args) -> int:
             "resampler": args.resampler,
             "recovery": not args.no_recovery,
             "injection": args.injection,
+            "beam_skip": args.beam_skip,
             "odom": args.odom,
             "laser_offset": offset,
             "backend": mcl.backend,

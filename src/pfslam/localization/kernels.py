@@ -93,6 +93,63 @@ def field_loglik_kernel(particles, offset, ex, ey, table, res, ox, oy, outside, 
         out[i] = acc
 
 
+@njit(cache=True)
+def field_loglik_skip_kernel(
+    particles, offset, ex, ey, table, dist, res, ox, oy, outside, d_skip, threshold, error, out
+):  # pragma: no cover - compiled
+    """:func:`field_loglik_kernel` with beam skipping: a beam whose end point lies within ``d_skip`` of
+    an obstacle (``dist (H, W)``, nearest cell) for fewer than ``threshold`` of the particles is left
+    out for all of them -- most likely it hit something the map does not hold; when more than
+    ``error * B`` beams would be left out, all are used (the belief, not the scan, is then in doubt).
+    The fraction is counted over at most 256 particles, evenly strided (all of them up to 511).
+    Returns the number of beams left out."""
+    h, w = table.shape
+    inv = 1.0 / res
+    n = particles.shape[0]
+    nb = ex.shape[0]
+    stride = max(1, n // 256)
+    agree = np.zeros(nb, dtype=np.int64)
+    counted = 0
+    for i in range(0, n, stride):
+        counted += 1
+        c = math.cos(particles[i, 2])
+        s = math.sin(particles[i, 2])
+        lx = particles[i, 0] + c * offset[0] - s * offset[1]
+        ly = particles[i, 1] + s * offset[0] + c * offset[1]
+        lt = particles[i, 2] + offset[2]
+        cl = math.cos(lt)
+        sl = math.sin(lt)
+        gx0 = (lx - ox) * inv
+        gy0 = (ly - oy) * inv
+        for b in range(nb):
+            ix = int(math.floor(gx0 + (cl * ex[b] - sl * ey[b]) * inv))
+            iy = int(math.floor(gy0 + (sl * ex[b] + cl * ey[b]) * inv))
+            if ix >= 0 and iy >= 0 and ix < w and iy < h and dist[iy, ix] < d_skip:
+                agree[b] += 1
+    use = np.empty(nb, dtype=np.bool_)
+    skipped = 0
+    for b in range(nb):
+        use[b] = agree[b] >= threshold * counted
+        if not use[b]:
+            skipped += 1
+    if skipped > error * nb:
+        use[:] = True
+        skipped = 0
+    if skipped == 0:
+        field_loglik_kernel(particles, offset, ex, ey, table, res, ox, oy, outside, out)
+        return 0
+    k = 0
+    ux = np.empty(nb - skipped)
+    uy = np.empty(nb - skipped)
+    for b in range(nb):
+        if use[b]:
+            ux[k] = ex[b]
+            uy[k] = ey[b]
+            k += 1
+    field_loglik_kernel(particles, offset, ux, uy, table, res, ox, oy, outside, out)
+    return skipped
+
+
 # ------------------------------------------------------------------------------------ beam model
 
 

@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 
 from pfslam.geometry import compose
 
-from .kernels import beam_loglik_kernel, field_loglik_kernel
+from .kernels import beam_loglik_kernel, field_loglik_kernel, field_loglik_skip_kernel
 from .sampling import MapView
 
 Array = NDArray[np.float64]
@@ -48,6 +48,14 @@ class FieldParams:
     scale matter for the weights); ``max_range`` overrides the scan's own maximum range (the ``z_max``
     of the random component) when given; ``max_policy`` is ``"skip"`` (max-range readings ignored,
     the book's policy) or ``"uniform"`` (each scores ``log(z_rand / max_range)``).
+
+    Beam skipping (as ROS AMCL's ``do_beamskip``; off when ``beam_skip`` is 0): a beam whose end point
+    lies within ``beam_skip`` metres of an obstacle for fewer than a fraction ``beam_skip_threshold`` of
+    the particles is left out of every particle's likelihood -- it most likely hit something the map
+    does not hold (a person, a door, furniture moved); if more than a fraction ``beam_skip_error`` of
+    the beams would be left out, all are used (then the belief, not the scan, is in doubt).  The
+    particles are counted unweighted.  Skipping changes the absolute log-likelihood of a scan (fewer
+    beams), not only the relative weights.
     """
 
     sigma_hit: float = 0.1
@@ -55,8 +63,17 @@ class FieldParams:
     z_rand: float = 0.05
     max_range: float | None = None
     max_policy: str = "skip"
+    beam_skip: float = 0.0
+    beam_skip_threshold: float = 0.3
+    beam_skip_error: float = 0.9
 
     def __post_init__(self) -> None:
+        fractions = (self.beam_skip_threshold, self.beam_skip_error)
+        if not (self.beam_skip >= 0 and all(0 <= f <= 1 for f in fractions)):
+            raise ValueError(
+                "FieldParams: beam_skip must be >= 0 and beam_skip_threshold, beam_skip_error in [0, 1], got "
+                f"{self.beam_skip}, {self.beam_skip_threshold}, {self.beam_skip_error}"
+            )
         if self.max_policy not in ("skip", "uniform"):
             raise ValueError(f"FieldParams: max_policy must be 'skip' or 'uniform', got {self.max_policy!r}")
         if not self.sigma_hit > 0:
@@ -168,6 +185,7 @@ class FieldWeigher:
     def __init__(self, view: MapView, params: FieldParams) -> None:
         self.view = view
         self.params = params
+        self.skipped = 0  # beams left out by beam skipping in the last call
         self._tables: dict[float, tuple[NDArray[np.float32], float]] = {}
         if params.max_range is not None:
             self.table(float(params.max_range))  # build now, not inside the first update
@@ -202,9 +220,17 @@ class FieldWeigher:
         ey = np.ascontiguousarray(ranges[hit] * np.sin(angles[hit]))
         out = np.empty(particles.shape[0])
         v = self.view
-        field_loglik_kernel(
-            particles, offset, ex, ey, tab, v.resolution, float(v.origin[0]), float(v.origin[1]), outside, out
-        )
+        p = self.params
+        if p.beam_skip > 0 and particles.shape[0] > 1:
+            self.skipped = field_loglik_skip_kernel(
+                particles, offset, ex, ey, tab, v.distance, v.resolution, float(v.origin[0]),
+                float(v.origin[1]), outside, p.beam_skip, p.beam_skip_threshold, p.beam_skip_error, out,
+            )  # fmt: skip
+        else:
+            field_loglik_kernel(
+                particles, offset, ex, ey, tab, v.resolution, float(v.origin[0]), float(v.origin[1]), outside,
+                out,
+            )  # fmt: skip
         if n_max:
             out += n_max * outside
         return out
