@@ -328,7 +328,16 @@ def test_cli_new_landmark_gate(dataset_path, tmp_path):
 
     folder = dataset_path("landmarks/mrclam/raw/MRCLAM_Dataset6")
     out = tmp_path / "run"
-    base = ["slam", "fastslam2", str(folder), "--unknown-association", "--max-steps", "100", "--particles", "5"]
+    base = [
+        "slam",
+        "fastslam2",
+        str(folder),
+        "--unknown-association",
+        "--max-steps",
+        "100",
+        "--particles",
+        "5",
+    ]
     assert main([*base, "--new-landmark", "0.999999", "--out", str(out), "--quiet"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["parameters"]["new_landmark"] == 0.999999
