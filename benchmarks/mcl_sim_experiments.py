@@ -68,6 +68,7 @@ def sim_tracking(seed: int, scans, truth, grid, quiet: bool) -> dict:
     h = np.degrees(he)
     return {
         "world": seed,
+        "filter_seed": seed,
         "scans": len(scans),
         "pos_median_m": float(np.median(pe)),
         "pos_p95_m": float(np.percentile(pe, 95)),
@@ -102,7 +103,8 @@ def main(argv=None) -> int:
     for w in args.worlds:
         scans, truth, grid = make_world(w, args.people)
         if args.experiment == "tracking":
-            out = sim_tracking(w, scans, truth, grid, args.quiet)
+            # filter seed: the world's number for --seed 0, as before
+            out = sim_tracking(w + 1000 * args.seed, scans, truth, grid, args.quiet)
         elif args.experiment == "global":
             out = mx.run_global(
                 f"office-{w}",

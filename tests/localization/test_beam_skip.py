@@ -77,3 +77,44 @@ def test_no_beam_skipped_in_a_clean_scan(scenario):
 def test_bad_parameters(kw):
     with pytest.raises(ValueError, match="beam_skip"):
         FieldParams(**kw)
+
+
+def test_fit_counts_only_the_beams_kept(scenario):
+    """Augmented MCL's fit skips the beams beam skipping left out, so an occlusion is not a kidnapping."""
+    from pfslam.localization import MCL
+    from pfslam.models import OdometryMotionModel
+
+    parts, r, a = _setup(scenario)
+    r_occl = r.copy()
+    r_occl[20:29] = 0.4
+    fp = FieldParams(sigma_hit=0.05, max_range=10.0, beam_skip=0.5)
+    mcl = MCL(scenario.grid, OdometryMotionModel((0.01, 0.001, 0.01, 0.001)), fp, max_beams=None)
+    w = mcl.weigher
+    w.loglik(parts, ZERO, r_occl, a, 10.0)
+    assert w.used is not None and (~w.used).sum() == 9 and not w.used[20:29].any()
+    scan = scenario.scans[40]
+    pose = scenario.true[40]
+    full = mcl.fit(pose, scan, beams=(r_occl, a, 10.0))
+    kept = mcl.fit(pose, scan, beams=(r_occl, a, 10.0), used=w.used)
+    clean = mcl.fit(pose, scan, beams=(r, a, 10.0))
+    lp = w.per_beam(pose, ZERO, r_occl, a, 10.0)
+    np.testing.assert_allclose(kept, np.mean(np.exp(lp[w.used])))
+    assert full < 0.9 * clean  # the occluded beams drag the plain fit down ...
+    assert kept > 0.95 * clean  # ... not the fit over the kept ones
+
+
+def test_only_short_beams_stay_out_of_the_fit(scenario):
+    """A left-out beam that ends short of the map's wall may be an occluder; one reaching past it is not."""
+    from pfslam.localization import MCL
+    from pfslam.models import OdometryMotionModel
+
+    _, r, a = _setup(scenario)
+    fp = FieldParams(sigma_hit=0.05, max_range=10.0, beam_skip=0.5)
+    mcl = MCL(scenario.grid, OdometryMotionModel((0.01, 0.001, 0.01, 0.001)), fp, max_beams=None)
+    rr = r.copy()
+    rr[10:15] = 0.4  # a person in front of the laser
+    rr[30:35] = np.minimum(r[30:35] + 2.0, 9.9)  # through the wall: not an occlusion
+    used = np.ones(r.size, dtype=bool)
+    used[10:15] = used[30:35] = False
+    out = mcl._occluded_kept(scenario.true[40], scenario.scans[40], rr, a, 10.0, used, 0.5)
+    assert not out[10:15].any() and out[30:35].all() and out[used].all()

@@ -95,14 +95,14 @@ def field_loglik_kernel(particles, offset, ex, ey, table, res, ox, oy, outside, 
 
 @njit(cache=True)
 def field_loglik_skip_kernel(
-    particles, offset, ex, ey, table, dist, res, ox, oy, outside, d_skip, threshold, error, out
+    particles, offset, ex, ey, table, dist, res, ox, oy, outside, d_skip, threshold, error, out, use
 ):  # pragma: no cover - compiled
     """:func:`field_loglik_kernel` with beam skipping: a beam whose end point lies within ``d_skip`` of
     an obstacle (``dist (H, W)``, nearest cell) for fewer than ``threshold`` of the particles is left
     out for all of them -- most likely it hit something the map does not hold; when more than
     ``error * B`` beams would be left out, all are used (the belief, not the scan, is then in doubt).
     The fraction is counted over at most 256 particles, evenly strided (all of them up to 511).
-    Returns the number of beams left out."""
+    Writes ``use (B,)`` (the beams kept) and returns the number of beams left out."""
     h, w = table.shape
     inv = 1.0 / res
     n = particles.shape[0]
@@ -126,7 +126,6 @@ def field_loglik_skip_kernel(
             iy = int(math.floor(gy0 + (sl * ex[b] + cl * ey[b]) * inv))
             if ix >= 0 and iy >= 0 and ix < w and iy < h and dist[iy, ix] < d_skip:
                 agree[b] += 1
-    use = np.empty(nb, dtype=np.bool_)
     skipped = 0
     for b in range(nb):
         use[b] = agree[b] >= threshold * counted

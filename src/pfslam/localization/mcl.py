@@ -799,7 +799,13 @@ class MCL:
             if np.isfinite(new_logw).any():  # else every particle is impossible: keep the prediction
                 logw = new_logw
                 if self.alpha_fast > 0:
-                    w_avg = self.fit(particles[int(np.argmax(logw))], scan, beams=(r, a, zmax))
+                    # beams left out by beam skipping do not count as misfit where they end short of
+                    # the map's obstacle (something the map does not hold stands in front of it)
+                    best_p = particles[int(np.argmax(logw))]
+                    used = getattr(weigher, "used", None)
+                    if used is not None:
+                        used = self._occluded_kept(best_p, scan, r, a, zmax, used, weigher.params.beam_skip)
+                    w_avg = self.fit(best_p, scan, beams=(r, a, zmax), used=used)
                     w_slow = w_avg if w_slow <= 0 else w_slow + self.alpha_slow * (w_avg - w_slow)
                     w_fast = w_avg if w_fast <= 0 else w_fast + self.alpha_fast * (w_avg - w_fast)
         w = np.empty(state.n)
@@ -888,18 +894,39 @@ class MCL:
         )
         return new, est
 
-    def fit(self, pose: ArrayLike, scan: LaserScan, *, beams=None) -> float:
+    def _occluded_kept(self, pose, scan, r, a, zmax, used, margin):
+        """``used (B,)`` with the left-out beams put back that reach beyond the obstacle the map has
+        along them from ``pose`` (less ``margin``): a beam stopped short of it may have hit a person, one
+        that reaches past it is evidence against the pose (after a kidnapping, about half of them)."""
+        from pfslam.maps import cast_rays
+
+        idx = np.flatnonzero(~used)
+        if idx.size == 0:
+            return used
+        v = self.view
+        laser = compose(np.asarray(pose, dtype=np.float64)[None, :], self._offset(scan))
+        ang = np.ascontiguousarray(a[idx])
+        exp = cast_rays(v.occupied, v.origin, v.resolution, laser, ang, float(zmax))[0]
+        out = used.copy()
+        out[idx[r[idx] > exp - margin]] = True
+        return out
+
+    def fit(self, pose: ArrayLike, scan: LaserScan, *, beams=None, used=None) -> float:
         """Measurement fit used by augmented MCL: mean per-beam likelihood of ``scan`` at ``pose``.
 
         ``(1 / B) sum_b p(z_b | pose)`` over the beams the model uses (``pose`` is the most
-        probable particle in :meth:`step`).  See the module notes for why this and not Table 8.3's
+        probable particle in :meth:`step`), or over those of the mask ``used (B,)`` of ``beams``
+        (the beams beam skipping kept).  See the module notes for why this and not Table 8.3's
         average of raw weights.  Returns 0 for a scan without usable beams.
         """
         r, a, zmax = self.select_beams(scan) if beams is None else beams
         if r.shape[0] == 0:
             return 0.0
         lp = self.weigher.per_beam(self._pose3(pose, "fit: pose"), self._offset(scan), r, a, zmax)
-        return float(np.mean(np.exp(np.minimum(lp, 700.0))))
+        p = np.exp(np.minimum(lp, 700.0))
+        if used is not None and used.shape == p.shape and used.any():
+            p = p[used]
+        return float(np.mean(p))
 
     def reference_fit(self, scans: Sequence[LaserScan], poses: ArrayLike, *, q: float = 0.5) -> float:
         """Expected per-beam fit at the true pose, for ``fit_ref``: a quantile of :meth:`fit` over scans.

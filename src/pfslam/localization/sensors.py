@@ -186,6 +186,7 @@ class FieldWeigher:
         self.view = view
         self.params = params
         self.skipped = 0  # beams left out by beam skipping in the last call
+        self.used = None  # and, when some were, the mask (B,) of the beams kept
         self._tables: dict[float, tuple[NDArray[np.float32], float]] = {}
         if params.max_range is not None:
             self.table(float(params.max_range))  # build now, not inside the first update
@@ -221,11 +222,16 @@ class FieldWeigher:
         out = np.empty(particles.shape[0])
         v = self.view
         p = self.params
+        self.used = None
         if p.beam_skip > 0 and particles.shape[0] > 1:
+            use = np.ones(ex.shape[0], dtype=np.bool_)
             self.skipped = field_loglik_skip_kernel(
                 particles, offset, ex, ey, tab, v.distance, v.resolution, float(v.origin[0]),
-                float(v.origin[1]), outside, p.beam_skip, p.beam_skip_threshold, p.beam_skip_error, out,
+                float(v.origin[1]), outside, p.beam_skip, p.beam_skip_threshold, p.beam_skip_error, out, use,
             )  # fmt: skip
+            if self.skipped:
+                self.used = np.ones(ranges.shape[0], dtype=np.bool_)
+                self.used[np.flatnonzero(hit)[~use]] = False
         else:
             field_loglik_kernel(
                 particles, offset, ex, ey, tab, v.resolution, float(v.origin[0]), float(v.origin[1]), outside,
