@@ -805,7 +805,8 @@ class MCL:
                     used = getattr(weigher, "used", None)
                     if used is not None:
                         used = self._occluded_kept(best_p, scan, r, a, zmax, used, weigher.params.beam_skip)
-                    w_avg = self.fit(best_p, scan, beams=(r, a, zmax), used=used)
+                    kw = {} if used is None else {"used": used}
+                    w_avg = self.fit(best_p, scan, beams=(r, a, zmax), **kw)
                     w_slow = w_avg if w_slow <= 0 else w_slow + self.alpha_slow * (w_avg - w_slow)
                     w_fast = w_avg if w_fast <= 0 else w_fast + self.alpha_fast * (w_avg - w_fast)
         w = np.empty(state.n)
