@@ -146,13 +146,14 @@ def _models(args, max_range: float):
 
     if args.model == "likelihood":
         s = 0.05 if args.sigma is None else args.sigma
-        fine = LikelihoodFieldModel(sigma_hit=s, z_hit=0.95, z_rand=0.05, max_range=max_range)
         if args.beam_skip:
             from pfslam.localization.sensors import FieldParams
 
             fine = FieldParams(
                 sigma_hit=s, z_hit=0.95, z_rand=0.05, max_range=max_range, beam_skip=args.beam_skip
             )
+        else:
+            fine = LikelihoodFieldModel(sigma_hit=s, z_hit=0.95, z_rand=0.05, max_range=max_range)
         coarse = LikelihoodFieldModel(sigma_hit=max(0.3, s), z_hit=0.95, z_rand=0.05, max_range=max_range)
     else:
         s = 0.1 if args.sigma is None else args.sigma

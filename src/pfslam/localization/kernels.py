@@ -40,6 +40,18 @@ def _wrap(a):
 # ------------------------------------------------------------------------------ likelihood field
 
 
+@njit(cache=True, fastmath=True, inline="always")
+def _laser_in_grid(particles, i, offset, ox, oy, inv):  # pragma: no cover - compiled
+    """Laser of particle ``i`` (robot pose ``particles[i] (+) offset``) in grid units from the origin
+    ``(ox, oy)`` (``inv`` cells per metre), with the cosine and sine of its heading."""
+    c = math.cos(particles[i, 2])
+    s = math.sin(particles[i, 2])
+    lx = particles[i, 0] + c * offset[0] - s * offset[1]
+    ly = particles[i, 1] + s * offset[0] + c * offset[1]
+    lt = particles[i, 2] + offset[2]
+    return (lx - ox) * inv, (ly - oy) * inv, math.cos(lt), math.sin(lt)
+
+
 @njit(cache=True, fastmath=True)
 def field_loglik_kernel(particles, offset, ex, ey, table, res, ox, oy, outside, out):
     """Sum of per-beam log-likelihoods read from a per-cell table at the beam end points.
@@ -65,15 +77,9 @@ def field_loglik_kernel(particles, offset, ex, ey, table, res, ox, oy, outside, 
     inv = 1.0 / res
     nb = ex.shape[0]
     for i in range(particles.shape[0]):
-        c = math.cos(particles[i, 2])
-        s = math.sin(particles[i, 2])
-        lx = particles[i, 0] + c * offset[0] - s * offset[1]
-        ly = particles[i, 1] + s * offset[0] + c * offset[1]
-        lt = particles[i, 2] + offset[2]
-        cl = math.cos(lt)
-        sl = math.sin(lt)
-        gx0 = (lx - ox) * inv - 0.5
-        gy0 = (ly - oy) * inv - 0.5
+        gx0, gy0, cl, sl = _laser_in_grid(particles, i, offset, ox, oy, inv)
+        gx0 -= 0.5  # bilinear: coordinates from the cell centres
+        gy0 -= 0.5
         acc = 0.0
         for b in range(nb):
             gx = gx0 + (cl * ex[b] - sl * ey[b]) * inv
@@ -112,15 +118,7 @@ def field_loglik_skip_kernel(
     counted = 0
     for i in range(0, n, stride):
         counted += 1
-        c = math.cos(particles[i, 2])
-        s = math.sin(particles[i, 2])
-        lx = particles[i, 0] + c * offset[0] - s * offset[1]
-        ly = particles[i, 1] + s * offset[0] + c * offset[1]
-        lt = particles[i, 2] + offset[2]
-        cl = math.cos(lt)
-        sl = math.sin(lt)
-        gx0 = (lx - ox) * inv
-        gy0 = (ly - oy) * inv
+        gx0, gy0, cl, sl = _laser_in_grid(particles, i, offset, ox, oy, inv)
         for b in range(nb):
             ix = int(math.floor(gx0 + (cl * ex[b] - sl * ey[b]) * inv))
             iy = int(math.floor(gy0 + (sl * ex[b] + cl * ey[b]) * inv))

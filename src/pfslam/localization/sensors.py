@@ -223,6 +223,7 @@ class FieldWeigher:
         v = self.view
         p = self.params
         self.used = None
+        self.skipped = 0
         if p.beam_skip > 0 and particles.shape[0] > 1:
             use = np.ones(ex.shape[0], dtype=np.bool_)
             self.skipped = field_loglik_skip_kernel(
