@@ -255,3 +255,25 @@ def test_version(capsys):
     assert main(["--version"]) == 0
     assert capsys.readouterr().out.strip()
     np.testing.assert_(True)
+
+
+def test_poses_that_are_a_folder_are_a_clear_error(tmp_path, capsys):
+    log = tmp_path / "one.clf"
+    log.write_text("FLASER 3 1.0 1.0 1.0 0 0 0 0 0 0 1.0 host 1.0\n")
+    rc = main(["map", str(log), "--poses", str(tmp_path), "--out", str(tmp_path / "o"), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "Traceback" not in err
+    assert "Is a directory" in err and str(tmp_path) in err
+
+
+def test_missing_mrclam_file_is_a_clear_error(tmp_path, capsys):
+    folder = tmp_path / "mr"
+    folder.mkdir()
+    (folder / "Barcodes.dat").write_text("1 5\n")
+    (folder / "Landmark_Groundtruth.dat").write_text("6 1.0 2.0 0.01 0.01\n")
+    (folder / "Robot1_Odometry.dat").write_text("0.0 0.1 0.0\n")
+    (folder / "Robot1_Measurement.dat").write_text("0.0 5 1.0 0.0\n")
+    rc = main(["slam", "ekf", str(folder), "--out", str(tmp_path / "o"), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "Traceback" not in err, err
+    assert "Groundtruth" in err and err.count(str(folder)) <= 2, err

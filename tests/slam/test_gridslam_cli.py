@@ -89,3 +89,45 @@ def test_slam_grid_graph_backend(sim_log, tmp_path):
     assert "trajectory_graph.tum" in s["outputs"]
     err = ate(t1, p1, run.timestamps[:120], run.true_poses[:120]).summary()
     assert err["ate_rmse"] < 0.1
+
+
+def test_slam_grid_bad_line_keeps_what_was_done(sim_log, tmp_path, capsys):
+    """A log with a line cut in half: the scans before it are processed and written, the error
+    names the file and line; ``--skip-bad-lines`` reads on past it."""
+    log, _ = sim_log
+    lines = log.read_text().splitlines(keepends=True)
+    n_scans = 40
+    k = [i for i, ln in enumerate(lines) if ln.startswith("ROBOTLASER1")][n_scans]
+    cut = tmp_path / "cut.clf"
+    cut.write_text("".join(lines[:k]) + lines[k][: len(lines[k]) // 2] + "\n" + "".join(lines[k + 1 :]))
+    out = tmp_path / "o"
+    rc = main(["slam", "grid", str(cut), "--out", str(out), "--particles", "3", "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "Traceback" not in err
+    assert f"cut.clf:{k + 1}:" in err and f"the {n_scans} scans before it" in err
+    assert err.count("cut.clf") == 1  # named once, not "cut.clf: cut.clf:..."
+    t, _ = read_tum(out / "trajectory.tum")
+    assert t.shape == (n_scans,)
+    assert json.loads((out / "summary.json").read_text())["scans"] == n_scans
+    rc = main(["slam", "grid", str(cut), "--out", str(tmp_path / "o2"), "--particles", "3", "--quiet",
+               "--skip-bad-lines"])  # fmt: skip
+    assert rc == 0
+    t2, _ = read_tum(tmp_path / "o2" / "trajectory.tum")
+    assert t2.shape[0] > n_scans  # the scans after the bad line are read too
+
+
+@pytest.mark.parametrize("cmd", [["slam", "grid"], ["map"], ["slam", "graph-refine"]])
+def test_laser_commands_reject_folders_and_landmark_logs(tmp_path, capsys, cmd):
+    for target, words in ((str(tmp_path), "folder"), ("mrclam6", "landmarks dataset")):
+        rc = main([*cmd, target, "--out", str(tmp_path / "o"), "--quiet"])
+        err = capsys.readouterr().err
+        assert rc == 2 and "Traceback" not in err, err
+        assert words in err and f"{target}: {target}:" not in err, err
+
+
+def test_slam_grid_scans_without_beams_are_an_error(tmp_path, capsys):
+    log = tmp_path / "empty_scans.clf"
+    log.write_text("".join(f"FLASER 0 {0.1 * i} 0 0 {0.1 * i} 0 0 {i}.0 host {i}.0\n" for i in range(5)))
+    rc = main(["slam", "grid", str(log), "--out", str(tmp_path / "o"), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "no beams" in err and "empty_scans.clf" in err

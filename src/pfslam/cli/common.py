@@ -53,6 +53,70 @@ def parse_assignments(
     return out
 
 
+def input_error(name: Any, exc: BaseException):
+    """A :class:`pfslam.cli.main.InputError` for ``exc`` met while reading ``name``: its message,
+    prefixed with ``name`` unless the message already names it (the readers' errors say
+    ``FILE:LINE: ...``), an ``OSError`` by its reason (``x: Is a directory``)."""
+    from .main import InputError
+
+    name = str(name)
+    if isinstance(exc, OSError) and exc.strerror:
+        fn = getattr(exc, "filename", None)
+        text = f"{fn}: {exc.strerror}" if fn is not None and str(fn) != name else exc.strerror
+    else:
+        text = str(exc)
+    if text.startswith(f"{name}:") or text.startswith(f"{name} ") or text == name:
+        return InputError(text)
+    return InputError(f"{name}: {text}")
+
+
+def open_log(name_or_path: Any, data=None, **kw):
+    """:func:`pfslam.datasets.laserlogs.open_laser_log` with its errors as ``InputError`` (a missing file
+    or dataset, a folder, a landmark dataset, a file that cannot be read or recognised)."""
+    from pfslam.datasets.errors import DataFormatError, DatasetNotFound
+    from pfslam.datasets.laserlogs import open_laser_log
+
+    try:
+        return open_laser_log(name_or_path, data=data, **kw)
+    except DatasetNotFound as exc:
+        raise input_error(name_or_path, exc) from exc
+    except FileNotFoundError as exc:
+        raise input_error(name_or_path, FileNotFoundError("no such file or dataset")) from exc
+    except (DataFormatError, ValueError, OSError) as exc:
+        raise input_error(name_or_path, exc) from exc
+
+
+class StopAtBadLine:
+    """Iterate a reader's records, stopping at the first malformed one instead of failing.
+
+    A long run on a log whose last line was cut off keeps (and writes) what it computed before that
+    line; :meth:`check` then raises the reader's error as an ``InputError`` saying that the outputs
+    hold the records read before it.  The error is kept in :attr:`error` (None while none)."""
+
+    def __init__(self, records) -> None:
+        self.records = records
+        self.error: BaseException | None = None
+        self.count = 0
+
+    def __iter__(self):
+        from pfslam.datasets.errors import DataFormatError
+
+        try:
+            for r in self.records:
+                self.count += 1
+                yield r
+        except DataFormatError as exc:
+            self.error = exc
+
+    def check(self, name: Any, written: str = "") -> None:
+        """Raise the kept error (``written``: what the outputs hold, e.g. ``"the 291 scans before it"``)."""
+        if self.error is None:
+            return
+        err = input_error(name, self.error)
+        tail = f"; the outputs hold {written}" if written else ""
+        raise type(err)(f"{err}{tail} (--skip-bad-lines reads on past malformed lines)") from self.error
+
+
 def prepare_out(path: Path) -> Path:
     path = Path(path)
     path.mkdir(parents=True, exist_ok=True)

@@ -14,10 +14,11 @@ pose) and the same odometry alphas and extra noise in its Gaussian motion model.
 from __future__ import annotations
 
 import math
+import sys
 import time
 from pathlib import Path
 
-from .common import add_common, prepare_out, progress, write_summary
+from .common import add_common, input_error, prepare_out, progress, write_summary
 from .main import InputError
 
 #: Particles drawn per picture / animation frame at most.
@@ -257,7 +258,8 @@ def run(args) -> int:
     from pfslam.models import OdometryMotionModel
     from pfslam.types import LaserScan
 
-    from .map import load_poses, open_log
+    from .common import open_log
+    from .map import load_poses
 
     t_start = time.perf_counter()
     if args.animate is not None and args.animate.suffix.lower() != ".gif":
@@ -298,9 +300,7 @@ def run(args) -> int:
     try:
         scans = [r for r in records if isinstance(r, LaserScan)]
     except DataFormatError as exc:
-        raise InputError(str(exc)) from exc
-    except KeyboardInterrupt:
-        raise
+        raise input_error(args.log, exc) from exc
     if not scans:
         raise InputError(f"{args.log}: expected laser scans, found none")
     t_read = time.perf_counter() - t_start
@@ -475,4 +475,7 @@ def run(args) -> int:
         if errors:
             msg += f", median error {100 * errors['pos_median_m']:.1f} cm"
         print(msg + f" -> {out / 'trajectory.tum'}")
-    return 130 if interrupted else 0
+    if interrupted:
+        print("pfslam: interrupted; wrote what was done", file=sys.stderr)
+        return 130
+    return 0

@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from .common import add_common, prepare_out, progress, write_summary
+from .common import StopAtBadLine, add_common, input_error, open_log, prepare_out, progress, write_summary
 from .main import InputError
 
 
@@ -37,24 +37,11 @@ def load_poses(path: str, data=None):
         return read_tum(path)
     except FileNotFoundError as exc:
         raise InputError(f"{path}: trajectory file not found") from exc
-    except DataFormatError as exc:
-        raise InputError(str(exc)) from exc
-
-
-def open_log(name_or_path: str, data=None, **kw):
-    from pfslam.datasets.laserlogs import open_laser_log
-    from pfslam.datasets.registry import DatasetNotFound
-
-    try:
-        return open_laser_log(name_or_path, data=data, **kw)
-    except DatasetNotFound as exc:
-        raise InputError(str(exc)) from exc
-    except FileNotFoundError as exc:
-        raise InputError(f"{name_or_path}: no such file or dataset") from exc
+    except (DataFormatError, ValueError, OSError) as exc:
+        raise input_error(path, exc) from exc
 
 
 def run(args) -> int:
-    from pfslam.datasets.errors import DataFormatError
     from pfslam.maps import save_map, save_png
     from pfslam.slam.known_poses import KnownPoseMapper
 
@@ -64,20 +51,20 @@ def run(args) -> int:
     mapper = KnownPoseMapper(
         resolution=args.resolution, max_insert_range=args.max_insert_range, poses=poses, tol=args.tol
     )
-    records = open_log(args.log, data=args.data, skip_bad_lines=args.skip_bad_lines)
+    records = StopAtBadLine(open_log(args.log, data=args.data, skip_bad_lines=args.skip_bad_lines))
     bar = progress(desc="mapping", quiet=args.quiet, unit="scan")
     interrupted = False
     try:
         mapper.run(records, progress=bar)
-    except DataFormatError as exc:
-        raise InputError(str(exc)) from exc
     except KeyboardInterrupt:
         interrupted = True  # write what we have
     except ValueError as exc:
-        raise InputError(f"{args.log}: {exc}") from exc
+        records.check(args.log)
+        raise input_error(args.log, exc) from exc
     finally:
         bar.close()
     if mapper.grid is None:
+        records.check(args.log)
         raise InputError(f"{args.log}: no scan could be inserted")
     t_map = time.perf_counter() - t0
     save_map(mapper.grid, out / "map")
@@ -107,4 +94,5 @@ def run(args) -> int:
             f"map {mapper.grid.shape[1]}x{mapper.grid.shape[0]} cells from {mapper.stats.inserted} scans "
             f"({mapper.stats.unmatched} unmatched) -> {Path(out) / 'map.yaml'}"
         )
+    records.check(args.log, f"the {mapper.stats.inserted} scans inserted before it")
     return 130 if interrupted else 0

@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from .common import add_common, parse_assignments, prepare_out, write_summary
+from .common import add_common, input_error, open_log, parse_assignments, prepare_out, write_summary
 from .main import InputError
 
 
@@ -59,6 +59,9 @@ def register(algos) -> None:
     add_common(r, seed=False)
     r.add_argument("--init", type=Path, default=None, help="TUM trajectory to refine (default: raw odometry)")
     r.add_argument("--set", nargs="*", default=[], metavar="NAME=VALUE", help="RefineParams fields")
+    r.add_argument(
+        "--skip-bad-lines", action="store_true", help="read on past malformed lines, counting them"
+    )
     r.set_defaults(func=run_refine)
 
 
@@ -101,7 +104,7 @@ def run_opt(args) -> int:
     except DataFormatError as exc:
         raise InputError(str(exc)) from exc
     except (ValueError, OSError) as exc:
-        raise InputError(f"{args.graph}: {exc}") from exc
+        raise input_error(args.graph, exc) from exc
     if g.n_poses == 0:
         raise InputError(f"{path}: no pose vertices or edges found")
     if args.max_iterations < 0:
@@ -186,7 +189,7 @@ def run_refine(args) -> int:
 
     import numpy as np
 
-    from pfslam.datasets import open_laser_log, read_relations, registry
+    from pfslam.datasets import read_relations, registry
     from pfslam.datasets.errors import DataFormatError, DatasetNotFound
     from pfslam.datasets.g2o import write_g2o
     from pfslam.datasets.tum import read_tum, write_tum
@@ -199,14 +202,11 @@ def run_refine(args) -> int:
         params = replace(RefineParams(), **parse_assignments(args.set, error=InputError))
     except (ValueError, TypeError) as exc:
         raise InputError(str(exc)) from exc
+    records = open_log(args.log, data=args.data, skip_bad_lines=args.skip_bad_lines)
     try:
-        scans = [r for r in open_laser_log(args.log, data=args.data) if isinstance(r, LaserScan)]
-    except DatasetNotFound as exc:
-        raise InputError(str(exc)) from exc
-    except DataFormatError as exc:
-        raise InputError(str(exc)) from exc
-    except (ValueError, OSError) as exc:
-        raise InputError(f"{args.log}: {exc}") from exc
+        scans = [r for r in records if isinstance(r, LaserScan)]
+    except (DataFormatError, ValueError, OSError) as exc:
+        raise input_error(args.log, exc) from exc
     if not scans:
         raise InputError(f"{args.log}: no laser scans found")
     ts = np.array([s.timestamp for s in scans])
@@ -216,7 +216,7 @@ def run_refine(args) -> int:
         try:
             t_in, p_in = read_tum(args.init)
         except (ValueError, OSError) as exc:
-            raise InputError(f"{args.init}: {exc}") from exc
+            raise input_error(args.init, exc) from exc
         idx = nearest_indices(t_in, ts, 1e-3)
         if np.any(idx < 0):
             raise InputError(

@@ -34,7 +34,15 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from .common import add_common, parse_assignments, prepare_out, progress, write_summary
+from .common import (
+    StopAtBadLine,
+    add_common,
+    open_log,
+    parse_assignments,
+    prepare_out,
+    progress,
+    write_summary,
+)
 from .main import InputError
 
 
@@ -64,6 +72,9 @@ def register(algos) -> None:
     )
     p.add_argument("--animate", type=Path, default=None, metavar="FILE.gif", help="write an animation")
     p.add_argument("--max-scans", type=int, default=None, help="stop after this many scans")
+    p.add_argument(
+        "--skip-bad-lines", action="store_true", help="read on past malformed lines, counting them"
+    )
     p.add_argument(
         "--refine-between",
         action=argparse.BooleanOptionalAction,
@@ -195,8 +206,6 @@ class _Animation:
 def run(args) -> int:
     import numpy as np
 
-    from pfslam.datasets import open_laser_log
-    from pfslam.datasets.errors import DataFormatError, DatasetNotFound
     from pfslam.datasets.tum import write_tum
     from pfslam.maps import save_map, save_png
     from pfslam.slam.gridslam import GridSLAM, GridSLAMParams, warmup
@@ -214,12 +223,7 @@ def run(args) -> int:
         params = GridSLAMParams().replace(**overrides)
     except (ValueError, TypeError) as exc:
         raise InputError(str(exc)) from exc
-    try:
-        records = open_laser_log(args.log, data=args.data)
-    except DatasetNotFound as exc:
-        raise InputError(str(exc)) from exc
-    except (ValueError, OSError) as exc:
-        raise InputError(f"{args.log}: {exc}") from exc
+    records = StopAtBadLine(open_log(args.log, data=args.data, skip_bad_lines=args.skip_bad_lines))
     out = prepare_out(args.out)
 
     jit_s = warmup(params)  # compile / load the kernels outside the timed run
@@ -236,25 +240,28 @@ def run(args) -> int:
             anim(s, updated)
 
     kept: list[LaserScan] = []
+    beams = [0]
 
     def scans_only():
         for r in records:
             if isinstance(r, LaserScan):
                 if args.backend == "graph":
                     kept.append(r)
+                beams[0] += len(r.ranges)
                 yield r
 
     t0 = time.perf_counter()
     try:
         result = slam.run(scans_only(), rng, max_scans=args.max_scans, callback=callback)
-    except DataFormatError as exc:
-        raise InputError(str(exc)) from exc
     finally:
         bar.close()
     wall = time.perf_counter() - t0
     interrupted = result.interrupted
     if result.n_scans == 0:
+        records.check(args.log)
         raise InputError(f"{args.log}: no laser scans found")
+    if beams[0] == 0:
+        raise InputError(f"{args.log}: expected laser readings, found {result.n_scans} scans with no beams")
 
     write_tum(out / "trajectory.tum", result.timestamps, result.poses)
     backend: dict[str, Any] | None = None
@@ -323,6 +330,7 @@ def run(args) -> int:
             f"peak {peak_mb:.0f} MB -> {out}",
             file=sys.stderr,
         )
+    records.check(args.log, f"the {result.n_scans} scans before it")
     if interrupted:
         print("pfslam: interrupted; wrote what was done", file=sys.stderr)
         return 130

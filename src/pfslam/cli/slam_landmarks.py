@@ -16,11 +16,12 @@ folder / file; MRCLAM robots are numbered from 1.
 
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import asdict
 from pathlib import Path
 
-from .common import add_common, prepare_out, progress, write_summary
+from .common import add_common, input_error, prepare_out, progress, write_summary
 from .main import InputError
 
 ALGORITHMS = {
@@ -83,10 +84,8 @@ def _load(args):
         log = load_landmark_log(args.dataset, robot=args.robot, data=args.data)
     except DatasetNotFound as exc:
         raise InputError(str(exc)) from exc
-    except DataFormatError as exc:
-        raise InputError(str(exc)) from exc
-    except ValueError as exc:
-        raise InputError(f"{args.dataset}: {exc}") from exc
+    except (DataFormatError, ValueError, OSError) as exc:
+        raise input_error(args.dataset, exc) from exc
     if args.max_steps is not None:
         if args.max_steps < 1:
             raise InputError(f"--max-steps: expected a number >= 1, found {args.max_steps}")
@@ -181,7 +180,10 @@ def run(args) -> int:
         if "gps" in results:
             msg += f"; GPS RMS {results['gps']['rms']:.2f} m ({results['gps']['dropouts']} dropouts)"
         print(msg + f" -> {out}")
-    return 130 if result.stats.get("interrupted") else 0
+    if result.stats.get("interrupted"):
+        print("pfslam: interrupted; wrote what was done", file=sys.stderr)
+        return 130
+    return 0
 
 
 def _evaluate(log, result, kind: str) -> dict:
