@@ -7,6 +7,7 @@ import gzip
 import math
 import tracemalloc
 import warnings
+import zlib
 
 import numpy as np
 import pytest
@@ -121,16 +122,21 @@ def test_robotlaser1_angles_max_range_remissions(tmp_path):
 
 
 def test_odom_and_rawlaser_take_last_odom_pose(tmp_path):
+    """A RAWLASER scan takes the last ODOM pose; one before the first ODOM line has none: it is skipped
+    (not placed at the zero pose), counted and warned about once."""
     raw = "RAWLASER1 0 -1.5 3.0 0.5 20.0 0.01 0 3 1 2 3 0 7.0 host 7.0"
-    p = write(tmp_path, [raw, odom(1, 2, 0.3, t=6.0, tv=0.5, rv=-0.1), raw])
+    p = write(tmp_path, [raw, raw, odom(1, 2, 0.3, t=6.0, tv=0.5, rv=-0.1), raw])
     stats = ReadStats()
-    r0, o, r1 = list(iter_carmen(p, stats=stats))
+    with pytest.warns(DataFormatWarning, match=r"log.clf:1: RAWLASER1 scan before the first ODOM") as rec:
+        o, r1 = list(iter_carmen(p, stats=stats))
+    assert sum(issubclass(w.category, DataFormatWarning) for w in rec) == 1
     assert isinstance(o, Odometry) and o.timestamp == 6.0 and o.tv == 0.5 and o.rv == -0.1
     np.testing.assert_array_equal(o.pose, [1, 2, 0.3])
-    np.testing.assert_array_equal(r0.odom_pose, [0, 0, 0])
     np.testing.assert_array_equal(r1.odom_pose, [1, 2, 0.3])
     np.testing.assert_allclose(r1.angles, [-1.5, -1.0, -0.5])
-    assert stats.scans_without_pose == 1 and stats.odometry == 1 and stats.scans == 2
+    assert r1.line == 4
+    assert stats.scans_without_pose == 2 and stats.odometry == 1 and stats.scans == 1
+    assert "2 RAWLASER scans before the first ODOM line were skipped" in stats.no_scans_message(p)
 
 
 def test_unknown_messages_counted_and_skipped(tmp_path):
@@ -431,3 +437,177 @@ def test_streaming_fr079_peak_memory_under_5mb(dataset_path):
         tracemalloc.stop()
     assert n == 4791
     assert peak < 5e6, f"peak {peak / 1e6:.2f} MB"
+
+
+# ------------------------------------------------------------------------------- audit regressions
+
+
+def _gz_members_intact(tmp_path, n=200):
+    lines, full = _gz_log(tmp_path, n=n)
+    intact = list(iter_carmen(write(tmp_path, lines, name="intact.clf")))
+    return lines, full, intact
+
+
+def test_corrupt_gzip_yields_every_line_before_the_damage(tmp_path):
+    """zlib raising inside a chunk used to lose the whole decompressed chunk (0 records, line 0)."""
+    lines, _, intact = _gz_members_intact(tmp_path)
+    head = ("\n".join(lines[:120]) + "\nFLASER 90 1.0").encode()  # 120 lines and a cut one
+    c = zlib.compressobj(6, zlib.DEFLATED, 31)
+    first = c.compress(head) + c.flush(zlib.Z_FULL_FLUSH)  # byte-aligned: the next block starts here
+    rest = bytearray(c.compress(("\n".join(lines[120:]) + "\n").encode()) + c.flush())
+    rest[0] = 0x07  # a final block of the reserved type 3: zlib stops right there ("invalid block type")
+    p = tmp_path / "bad.clf.gz"
+    p.write_bytes(first + bytes(rest))
+    assert p.stat().st_size < 1 << 16  # one read chunk: the old reader lost all of it
+    got = []
+    with pytest.raises(DataFormatError) as ei:
+        for r in iter_carmen(p):
+            got.append(r)
+    assert [s.timestamp for s in got] == [s.timestamp for s in intact[:120]]
+    e = ei.value
+    assert e.path == str(p) and e.line == 120 and "corrupt gzip data" in e.expected
+    assert e.found == "FLASER 90 1.0"
+    # skip_bad_lines: the same records, then the stream ends with a warning
+    stats = ReadStats()
+    with pytest.warns(
+        DataFormatWarning, match=r"bad.clf.gz:120: expected a complete gzip .*stream ends here"
+    ):
+        kept = list(iter_carmen(p, skip_bad_lines=True, stats=stats))
+    assert len(kept) == 120 and stats.truncated and stats.bad_line_numbers == [120]
+
+
+def test_gzip_bad_crc_yields_all_lines_then_raises(tmp_path):
+    lines, full, intact = _gz_members_intact(tmp_path, n=50)
+    bad = bytearray(full)
+    bad[-8] ^= 0xFF  # CRC32 of the trailer
+    p = tmp_path / "crc.clf.gz"
+    p.write_bytes(bytes(bad))
+    got = []
+    with pytest.raises(DataFormatError, match=r"crc.clf.gz:50: expected a complete gzip stream"):
+        got.extend(iter_carmen(p))
+    assert len(got) == 50
+
+
+def test_multi_member_gzip_and_zero_padding(tmp_path):
+    a = (odom(t=1) + "\n").encode()
+    b = (odom(t=2) + "\n").encode()
+    p = tmp_path / "m.clf.gz"
+    p.write_bytes(gzip.compress(a) + gzip.compress(b) + b"\0" * 16)
+    assert [r.timestamp for r in iter_carmen(p)] == [1.0, 2.0]
+
+
+@pytest.mark.parametrize("gz", [False, True])
+def test_bom_and_old_mac_line_endings(tmp_path, gz):
+    body = "\r".join(["# header", odom(t=1), odom(t=2), flaser([1.0, 2.0], t=3)]) + "\r"
+    data = b"\xef\xbb\xbf" + body.encode()
+    p = tmp_path / "mac.clf"
+    p.write_bytes(gzip.compress(data) if gz else data)
+    assert [t for _, t in iter_lines(p)][0] == "# header"
+    stats = ReadStats()
+    recs = list(iter_carmen(p, stats=stats))
+    assert [r.timestamp for r in recs] == [1.0, 2.0, 3.0] and stats.lines == 4
+    bom_first = tmp_path / "bom_first.clf"
+    bom_first.write_bytes(b"\xef\xbb\xbf" + (odom(t=5) + "\n").encode())
+    assert [r.timestamp for r in iter_carmen(bom_first)] == [5.0]  # used to be a bad message name
+
+
+def test_bom_in_tum_file(tmp_path):
+    from pfslam.datasets.tum import read_tum
+
+    p = tmp_path / "t.tum"
+    p.write_bytes(b"\xef\xbb\xbf1.0 1 2 0 0 0 0 1\n2.0 3 4 0 0 0 0 1\n")
+    ts, poses = read_tum(p)
+    assert ts.tolist() == [1.0, 2.0] and poses[0, :2].tolist() == [1.0, 2.0]
+
+
+def test_crlf_split_across_read_chunks(tmp_path):
+    """A \\r\\n whose \\r ends one 64 KiB read and whose \\n starts the next is one line end."""
+    first = "# " + "x" * ((1 << 16) - 3)  # with its \r this line fills the first chunk exactly
+    p = tmp_path / "c.clf"
+    p.write_bytes((first + "\r\n" + odom(t=1) + "\r\n" + odom(t=2) + "\r\n").encode())
+    got = list(iter_lines(p))
+    assert [n for n, _ in got] == [1, 2, 3] and got[1][1] == odom(t=1)
+
+
+def robotlaser2(ranges, **kw) -> str:
+    return robotlaser(ranges, **kw).replace("ROBOTLASER1", "ROBOTLASER2", 1)
+
+
+def test_robotlaser2_is_read_as_the_rear_laser(tmp_path):
+    """ROBOTLASER2 used to be counted as unknown and never reported; like RLASER it is read."""
+    p = write(tmp_path, [robotlaser2([1.0, 2.0], start=1.5, mr=20.0, lp=(1, 2, 3.0), rp=(1.2, 2, -0.1), t=4)])
+    stats = ReadStats()
+    (s,) = list(iter_carmen(p, stats=stats))
+    np.testing.assert_allclose(s.angles, [1.5, 1.51])
+    assert s.max_range == 20.0 and s.timestamp == 4.0 and stats.unknown == 0
+    np.testing.assert_allclose(compose(s.odom_pose, s.laser_offset), s.laser_pose, atol=1e-12)
+
+
+def test_unused_laser_types_are_warned_counted_and_explained(tmp_path):
+    rem = "REMISSIONFLASER 2 1.0 0.5 2.0 0.5 0 0 0 0 0 0 3.0 host 3.0"
+    p = write(tmp_path, ["NEFF 3", rem, odom(t=1), rem, rem], name="rem.clf")
+    stats = ReadStats()
+    with pytest.warns(DataFormatWarning) as rec:
+        recs = list(iter_carmen(p, stats=stats))
+    msgs = [str(w.message) for w in rec if issubclass(w.category, DataFormatWarning)]
+    assert len(msgs) == 1  # once per type, with the count, the file and the first line
+    assert "rem.clf: 3 REMISSIONFLASER lines (the first on line 2)" in msgs[0]
+    assert len(recs) == 1 and stats.scans == 0
+    assert stats.unused_laser_types == {"REMISSIONFLASER": 3}
+    assert stats.unknown_types == {"NEFF": 1, "REMISSIONFLASER": 3}
+    msg = stats.no_scans_message(p)
+    assert msg.startswith(
+        f"no laser scans found in {p}; it holds 3 REMISSIONFLASER lines, which are not read"
+    )
+    assert "ROBOTLASER2" in msg  # says what is read
+
+
+def rawlaser(kind, ranges, t) -> str:
+    r = " ".join(str(v) for v in ranges)
+    return f"{kind} 0 -1.0 2.0 1.0 20.0 0.01 0 {len(ranges)} {r} 0 {t} host {t}"
+
+
+def test_rawlaser2_gets_the_rear_laser_mount_from_params(tmp_path):
+    lines = [
+        "PARAM robot_frontlaser_offset 0.1",
+        "PARAM robot_rearlaser_offset -0.2",
+        f"PARAM robot_rearlaser_angular_offset {math.pi}",
+        odom(1.0, 2.0, 0.5, t=1),
+        rawlaser("RAWLASER1", [1, 2, 3], t=2),
+        rawlaser("RAWLASER2", [1, 2, 3], t=2),
+        rawlaser("RAWLASER3", [1, 2, 3], t=2),
+    ]
+    f, r, other = [s for s in iter_carmen(write(tmp_path, lines)) if isinstance(s, LaserScan)]
+    np.testing.assert_allclose(f.laser_offset, [0.1, 0, 0])
+    np.testing.assert_allclose(r.laser_offset, [-0.2, 0, math.pi])
+    np.testing.assert_allclose(r.laser_pose, compose(np.array([1.0, 2.0, 0.5]), r.laser_offset))
+    np.testing.assert_allclose(other.laser_offset, 0)
+    with pytest.raises(
+        DataFormatError, match=r":1: expected a finite number as the value of PARAM robot_rear"
+    ):
+        list(iter_carmen(write(tmp_path, ["PARAM robot_rearlaser_side_offset abc"], name="bad.clf")))
+
+
+def test_rawlaser_duplicates_of_robotlaser_are_skipped(tmp_path):
+    """A log with RAWLASER1 and ROBOTLASER1 lines for the same scans used to give each scan twice."""
+    lines = [odom(t=0.5)]
+    for k in range(3):
+        lines += [rawlaser("RAWLASER1", [1, 2, 3], t=k + 1), robotlaser([1, 2, 3], t=k + 1)]
+    stats = ReadStats()
+    with pytest.warns(DataFormatWarning, match=r"log.clf:2: skipping the RAWLASER1 lines") as rec:
+        scans = [s for s in iter_carmen(write(tmp_path, lines), stats=stats) if isinstance(s, LaserScan)]
+    assert sum(issubclass(w.category, DataFormatWarning) for w in rec) == 1
+    assert [s.timestamp for s in scans] == [1.0, 2.0, 3.0] and [s.line for s in scans] == [3, 5, 7]
+    assert stats.duplicate_scans == {"RAWLASER1": 3} and stats.scans == 3
+
+
+def test_robotlaser_appearing_late_switches_rawlaser_off(tmp_path, monkeypatch):
+    import pfslam.datasets.carmen as carmen
+
+    monkeypatch.setattr(carmen, "_HEAD_LINES", 2)  # the first ROBOTLASER1 is past the look-ahead
+    lines = [odom(t=0.5), rawlaser("RAWLASER1", [1], t=1), rawlaser("RAWLASER1", [1], t=2)]
+    lines += [robotlaser([1], t=2), rawlaser("RAWLASER1", [1], t=3), robotlaser([1], t=3)]
+    stats = ReadStats()
+    with pytest.warns(DataFormatWarning, match="the first ROBOTLASER1 line comes after 2 RAWLASER1 lines"):
+        scans = [s for s in iter_carmen(write(tmp_path, lines), stats=stats) if isinstance(s, LaserScan)]
+    assert [s.line for s in scans] == [2, 3, 4, 6] and stats.duplicate_scans == {"RAWLASER1": 1}

@@ -40,7 +40,10 @@ WORD = st.one_of(NUM, st.text(alphabet="abcXYZ019.-+_e#\t\x00\xe9\u2003", min_si
 @st.composite
 def valid_line(draw):
     kind = draw(
-        st.sampled_from(["FLASER", "RLASER", "ROBOTLASER1", "RAWLASER1", "ODOM", "PARAM", "NEFF", "#"])
+        st.sampled_from(
+            ["FLASER", "RLASER", "ROBOTLASER1", "ROBOTLASER2", "RAWLASER1", "RAWLASER2"]
+            + ["ODOM", "PARAM", "NEFF", "REMISSIONFLASER", "#"]
+        )
     )
     n = draw(st.integers(0, 12))
     r = [draw(NUM) for _ in range(n)]
@@ -48,17 +51,20 @@ def valid_line(draw):
     t = draw(NUM)
     if kind in ("FLASER", "RLASER"):
         f = [kind, str(n), *r, *pose, t, "host", t]
-    elif kind == "ROBOTLASER1":
+    elif kind in ("ROBOTLASER1", "ROBOTLASER2"):
         m = draw(st.integers(0, 3))
         f = [kind, "0", draw(NUM), "3.14", draw(NUM), draw(NUM), "0.01", "0", str(n), *r, str(m)]
         f += [draw(NUM) for _ in range(m)] + pose + ["0"] * 5 + [t, "h", t]
-    elif kind == "RAWLASER1":
+    elif kind in ("RAWLASER1", "RAWLASER2"):
         f = [kind, "0", draw(NUM), "3.14", draw(NUM), draw(NUM), "0.01", "0", str(n), *r, "0", t, "h", t]
     elif kind == "ODOM":
         f = [kind, *pose[:3], draw(NUM), draw(NUM), "0", t, "h", t]
     elif kind == "PARAM":
         name = draw(
-            st.sampled_from(["robot_frontlaser_offset", "robot_front_laser_max", "robot_rear_laser_max", "x"])
+            st.sampled_from(
+                ["robot_frontlaser_offset", "robot_rearlaser_angular_offset", "robot_front_laser_max"]
+                + ["robot_rear_laser_max", "x"]
+            )
         )
         f = [kind, name, draw(NUM), "0", "h", "0"]
     else:
@@ -121,10 +127,9 @@ def test_random_and_mutated_lines(tmp_path_factory, lines):
         warnings.simplefilter("ignore", DataFormatWarning)
         recs = list(iter_carmen(p, skip_bad_lines=True, stats=stats))
     assert len(recs) == stats.scans + stats.odometry
-    assert (
-        stats.lines
-        == stats.scans + stats.odometry + stats.params + stats.comments + stats.unknown + stats.bad_lines
-    )
+    records = stats.scans + stats.odometry + stats.params + stats.comments + stats.unknown
+    skipped = stats.bad_lines + stats.scans_without_pose + sum(stats.duplicate_scans.values())
+    assert stats.lines == records + skipped
     if exc is None:
         assert stats.bad_lines == 0 and len(recs) == len(got)
     else:

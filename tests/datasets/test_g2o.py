@@ -12,7 +12,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pfslam.datasets.errors import DataFormatError
+from pfslam.datasets.errors import DataFormatError, DataFormatWarning
 from pfslam.datasets.g2o import PoseGraph, read_g2o, write_g2o
 from pfslam.geometry.se2 import angle_diff, between
 
@@ -466,3 +466,66 @@ def test_real_round_trips(dataset_path, tmp_path):
     np.testing.assert_array_equal(d.landmark_edges[:, 1] - 10000, c.landmark_edges[:, 1])
     np.testing.assert_array_equal(d.landmark_measurements, c.landmark_measurements)
     np.testing.assert_allclose(d.poses, c.poses, rtol=0, atol=0)
+
+
+# ----------------------------------------------------------------------------------------------
+# audit regressions
+
+_EDGE = "EDGE_SE2 {i} {j} 1 0 0 1 0 0 1 0 1\n"
+
+
+def test_unknown_records_are_counted_and_warned(tmp_path):
+    """A misspelled tag used to be skipped silently: now counted with its first line, and warned once."""
+    body = "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nVERTEX_SE2 2 2 0 0\n"
+    body += _EDGE.format(i=0, j=1).replace("EDGE_SE2", "EDGE_SE2x") + _EDGE.format(i=1, j=2)
+    body += _EDGE.format(i=0, j=2).replace("EDGE_SE2", "EDGE_SE2x")
+    p = _write(tmp_path, "typo.g2o", body)
+    with pytest.warns(DataFormatWarning) as rec:
+        g = read_g2o(p)
+    msgs = [str(w.message) for w in rec if issubclass(w.category, DataFormatWarning)]
+    assert len(msgs) == 1
+    assert "typo.g2o: 2 EDGE_SE2x records skipped (the first on line 4)" in msgs[0]
+    assert "did you mean EDGE_SE2?" in msgs[0]
+    assert g.skipped == {"EDGE_SE2x": 2} and g.skipped_first_line == {"EDGE_SE2x": 4} and g.n_edges == 1
+
+
+def test_bom_at_file_start_is_dropped(tmp_path):
+    p = tmp_path / "bom.g2o"
+    p.write_bytes(
+        b"\xef\xbb\xbfVERTEX_SE2 0 0 0 0\r\nVERTEX_SE2 1 1 0 0\r\n" + _EDGE.format(i=0, j=1).encode()
+    )
+    g = read_g2o(p)
+    assert g.pose_ids.tolist() == [0, 1] and g.skipped == {} and np.all(np.isfinite(g.poses))
+
+
+def test_edge_to_an_undeclared_vertex(tmp_path):
+    body = "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\n" + _EDGE.format(i=0, j=1) + _EDGE.format(i=1, j=99)
+    p = _write(tmp_path, "u.g2o", body)
+    with pytest.raises(DataFormatError, match=r"u.g2o:4: expected an edge between vertices declared .*99"):
+        read_g2o(p)
+    g = read_g2o(p, skip_bad_lines=True)
+    assert g.bad_lines == (4,) and g.pose_ids.tolist() == [0, 1] and g.n_edges == 1
+    # landmark end checked against the declared landmarks
+    lm = "VERTEX_SE2 0 0 0 0\nVERTEX_XY 5 1 1\nEDGE_SE2_XY 0 5 1 1 1 0 1\nEDGE_SE2_XY 0 6 1 1 1 0 1\n"
+    with pytest.raises(DataFormatError, match=r"l.g2o:4: expected an edge between vertices declared .*6"):
+        read_g2o(_write(tmp_path, "l.g2o", lm))
+    # files that declare no vertices (edge-only) are fine
+    g = read_g2o(_write(tmp_path, "e.g2o", _EDGE.format(i=0, j=1) + _EDGE.format(i=1, j=2)))
+    assert g.pose_ids.tolist() == [0, 1, 2] and g.bad_lines == ()
+
+
+@pytest.mark.parametrize(
+    "name,line",
+    [
+        ("g.g2o", "EDGE_SE2 0 1 1 0 0 1 0 0 -1 0 1"),
+        ("x.g2o", "EDGE_SE2_XY 0 1 1 1 1 0 -2"),
+        ("t.toro", "EDGE2 0 1 1 0 0 1 0 1 -3 0 0"),
+    ],
+)
+def test_negative_information_diagonal(tmp_path, name, line):
+    p = _write(tmp_path, name, "# graph\n" + line + "\n")
+    with pytest.raises(
+        DataFormatError, match=rf"{name}:2: expected a positive semi-definite information matrix"
+    ):
+        read_g2o(p)
+    assert read_g2o(p, skip_bad_lines=True).bad_lines == (2,)

@@ -349,3 +349,54 @@ def test_fuzz_dpslam_and_mines_raise_only_data_format_errors(tmp_path_factory, d
             stats = ReadStats()
             recs = list(reader(p, skip_bad_lines=True, stats=stats))
         assert len(recs) == stats.scans + stats.odometry
+
+
+# ------------------------------------------------------------------------------- audit regressions
+
+
+def test_detect_format_looks_past_a_broken_first_line(tmp_path):
+    """A Mines file whose first line is cut short used to be taken for CARMEN ("expected a CARMEN
+    message name" on line 1); the well-formed lines after it decide."""
+    good = _mines_line(1_000_000, 0, 0, [1000] * 682)
+    p = tmp_path / "m.dat"
+    p.write_text(
+        " ".join(good.split()[:700]) + "\n" + good + "\n" + good.replace("1000000", "2000000", 1) + "\n"
+    )
+    assert detect_format(p) == "mines"
+    with pytest.raises(DataFormatError, match=r"m.dat:1: expected 707 fields \(Mines .dat line\)"):
+        list(open_laser_log(p))
+    stats = ReadStats()
+    recs = list(open_laser_log(p, skip_bad_lines=True, stats=stats))
+    assert sum(isinstance(r, LaserScan) for r in recs) == 2 and stats.bad_line_numbers == [1]
+    # numbers only, no well-formed line: still Mines (its reader names the fields it expected)
+    q = tmp_path / "short.dat"
+    q.write_text("1 2 3\n4 5 6\n")
+    assert detect_format(q) == "mines"
+    r = tmp_path / "c.clf"
+    r.write_text("FLASER 2 1\nODOM 0 0 0 0 0 0 1 h 1\n")
+    assert detect_format(r) == "carmen"
+
+
+def test_detect_format_follows_skip_bad_lines_on_a_damaged_gzip(tmp_path):
+    """The format is detected before reading; a gzip stream damaged before the first data line used to
+    raise there even with skip_bad_lines=True."""
+    text = "".join(f"# comment {k} {k * 7919 % 1000}\n" for k in range(3000)) + "ODOM 0 0 0 0 0 0 1 h 1\n"
+    full = gzip.compress(text.encode())
+    p = tmp_path / "cut.clf.gz"
+    p.write_bytes(full[: len(full) // 2])
+    with pytest.raises(DataFormatError, match="gzip"):
+        detect_format(p)
+    assert detect_format(p, skip_bad_lines=True) == "carmen"
+    stats = ReadStats()
+    with pytest.warns(DataFormatWarning, match="stream ends here"):
+        assert list(open_laser_log(p, skip_bad_lines=True, stats=stats)) == []
+    assert stats.truncated and stats.comments > 0
+    with pytest.raises(DataFormatError, match="gzip"):
+        list(open_laser_log(p))
+
+
+def test_dpslam_and_mines_old_mac_line_endings(tmp_path):
+    p = tmp_path / "x.log"
+    p.write_bytes(b"\xef\xbb\xbfOdometry 1 2 0.5\rLaser 3 1 2 3\r")
+    recs = list(open_laser_log(p))
+    assert [type(r).__name__ for r in recs] == ["Odometry", "LaserScan"]

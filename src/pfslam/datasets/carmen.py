@@ -26,11 +26,22 @@ Messages read
 ``ROBOTLASER1 type start fov res max_range accuracy remission_mode n r1..rn m e1..em``
 ``lx ly ltheta rx ry rtheta tv rv fwd_safety side_safety turn_axis ipc_ts host logger_ts``
     Beam ``i`` is at ``start + i * res``; ``max_range`` from the message; ``laser_offset`` derived from
-    the two poses as for FLASER.
+    the two poses as for FLASER.  ``ROBOTLASER2`` (the rear laser) is read the same way: like RLASER
+    and RAWLASER2 it is a scan of its own, told apart by its pose and offset.
 ``RAWLASER1..4 type start fov res max_range accuracy remission_mode n r1..rn m e1..em ipc_ts host lts``
-    No pose in the message: ``odom_pose`` is the last ODOM pose read (zeros before the first one,
-    counted in ``ReadStats.scans_without_pose``), ``laser_offset`` the front-laser PARAM for
-    RAWLASER1 and zero otherwise, ``laser_pose = odom_pose ⊕ laser_offset``.
+    No pose in the message: ``odom_pose`` is the last ODOM pose read, ``laser_pose = odom_pose ⊕
+    laser_offset``.  ``laser_offset`` is the laser's mount from the PARAMs, ``(robot_frontlaser_offset,
+    robot_frontlaser_side_offset, robot_frontlaser_angular_offset)`` for RAWLASER1 and the
+    ``robot_rearlaser_*`` ones for RAWLASER2 (missing entries 0; CARMEN gives a rear-facing laser an
+    angular offset of pi), zero for RAWLASER3/4 and when none of the three is given.  A RAWLASER scan
+    **before the first ODOM line** has no pose: it is skipped, counted in
+    ``ReadStats.scans_without_pose``, with one :class:`DataFormatWarning` per file (a streaming reader
+    cannot know the first pose yet, and the zero pose would be a wrong one).
+    **Duplicates**: when a log holds ROBOTLASER1 or FLASER lines, its RAWLASER1 lines are the same
+    front-laser scans again (CARMEN's logger writes both); the scans with poses are read and the
+    RAWLASER1 lines skipped, counted in ``ReadStats.duplicate_scans``, with one warning (the same for
+    ROBOTLASER2/RLASER and RAWLASER2).  Which kinds a log holds is decided from its first 5000 lines;
+    a ROBOTLASER1/FLASER line appearing only later switches the RAWLASER1 lines off from there (warned).
 ``ODOM x y theta tv rv accel ipc_ts host logger_ts``
     -> :class:`pfslam.types.Odometry`.
 ``PARAM name value [ipc_ts host logger_ts]``
@@ -38,7 +49,11 @@ Messages read
     messages after it.  Entries already in a caller's ``params`` act as defaults.
 ``# ...`` and blank lines are skipped (``ReadStats.comments``).  Any other message name (an
 identifier such as ``NEFF``, ``SYNC``, ``TRUEPOS``) is skipped and counted in ``ReadStats.unknown``
-and ``ReadStats.unknown_types``.  The timestamp of every record is the **IPC timestamp**.  The host
+and ``ReadStats.unknown_types``.  Laser messages among them (``REMISSIONFLASER``, ``LASER3``, ...: a
+name containing ``LASER``) are also counted in ``ReadStats.unused_laser_types`` and, at the end of the
+file, reported by one :class:`DataFormatWarning` per type (count, file, first line), so that a log whose
+scans are all of such a type does not just come out empty; :meth:`ReadStats.no_scans_message` says so
+too.  The timestamp of every record is the **IPC timestamp**.  The host
 name and the logger timestamp are optional (a line may end right after the IPC timestamp).
 
 Bad input (each case is tested in ``tests/datasets/test_carmen.py``)
@@ -60,12 +75,14 @@ Bad input (each case is tested in ``tests/datasets/test_carmen.py``)
   once per file (:class:`DataFormatWarning`); the same for odometry is only counted
   (``backward_odometry_timestamps``) because real logs do it routinely (the corrected logs restart the
   ODOM chain at each keyframe; the Intel ODOM stream jitters).  Equal timestamps are not backwards.
-* **Truncated or corrupt gzip**: the records of every complete line before the damage have already
-  been yielded; then :class:`DataFormatError` is raised at the last complete line (``found`` is the
-  incomplete tail).  With ``skip_bad_lines=True`` the stream ends there instead, with
+* **Truncated or corrupt gzip** (cut short, corrupt deflate data, bad CRC): the records of every
+  complete line decoded before the damage have already been yielded (to the byte, what the deflate data
+  gives before zlib detects the damage); then :class:`DataFormatError` is raised at the last complete
+  line (``found`` is the incomplete tail).  With ``skip_bad_lines=True`` the stream ends there instead, with
   ``ReadStats.truncated = True``, one more bad line counted and a :class:`DataFormatWarning`.
 * **Undecodable bytes** are read as U+FFFD, so they are harmless in comments and unknown messages
-  and a malformed field elsewhere.
+  and a malformed field elsewhere.  A UTF-8 byte-order mark at the start of the file is dropped.
+* **Line endings**: ``\n``, ``\r\n`` and old Mac ``\r`` all end a line (:func:`iter_lines`).
 
 Memory: the file is read in 64 KiB chunks and one record is built at a time; equal angle arrays are
 shared between scans (read-only), so iterating a log does not grow with its length.
@@ -113,6 +130,20 @@ _MAX_KEPT_ERRORS = 20
 _MAX_KEPT_LINE_NUMBERS = 1000
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 _RAWLASERS = {"RAWLASER1", "RAWLASER2", "RAWLASER3", "RAWLASER4"}
+_ROBOTLASERS = {"ROBOTLASER1", "ROBOTLASER2"}
+_SIDE = {
+    "FLASER": "front", "ROBOTLASER1": "front", "RAWLASER1": "front",
+    "RLASER": "rear", "ROBOTLASER2": "rear", "RAWLASER2": "rear",
+}  # fmt: skip
+_WITH_POSE = {"front": ("ROBOTLASER1", "FLASER"), "rear": ("ROBOTLASER2", "RLASER")}
+_MOUNT_PARAMS = tuple(
+    f"robot_{side}laser{s}offset" for side in ("front", "rear") for s in ("_", "_side_", "_angular_")
+)  # the laser's pose in the robot frame: x, y, theta
+_HEAD_LINES = 5000  # lines looked at first to see which laser messages a log holds
+READ_LASER_TYPES = "FLASER, RLASER, ROBOTLASER1, ROBOTLASER2 and RAWLASER1-4"
+"""The laser message types :func:`iter_carmen` reads (for messages)."""
+_BOM = b"\xef\xbb\xbf"
+_EOL = re.compile(rb"\r\n|\r|\n")
 
 
 @dataclass
@@ -141,7 +172,16 @@ class ReadStats:
     backward_scan_timestamps, backward_odometry_timestamps : int
         Records stamped earlier than the previous record of the same kind.
     scans_without_pose : int
-        RAWLASER scans read before any ODOM line (given the zero pose).
+        Scans that had no pose and were skipped: CARMEN RAWLASER lines before the first ODOM line
+        (:func:`iter_carmen`, with one :class:`DataFormatWarning`).  The DP-SLAM reader counts here the
+        Laser lines before the first Odometry line, which it keeps at the zero pose.
+    unused_laser_types : dict of str to int
+        Laser messages of types the reader does not read (``REMISSIONFLASER``, ``LASER3``, ...: any
+        skipped message name containing ``LASER``), by type; they are in ``unknown_types`` too.  A
+        :class:`DataFormatWarning` per type gives the count and the file at the end of the file.
+    duplicate_scans : dict of str to int
+        RAWLASER1 (RAWLASER2) lines skipped because the log also holds the same laser's scans with
+        poses, ROBOTLASER1 or FLASER (ROBOTLASER2 or RLASER), by type.
     truncated : bool
         The input ended in a damaged gzip stream (only with ``skip_bad_lines=True``; otherwise it raised).
     """
@@ -162,6 +202,8 @@ class ReadStats:
     backward_scan_timestamps: int = 0
     backward_odometry_timestamps: int = 0
     scans_without_pose: int = 0
+    unused_laser_types: dict[str, int] = field(default_factory=dict)
+    duplicate_scans: dict[str, int] = field(default_factory=dict)
     truncated: bool = False
 
     def _bad(self, exc: DataFormatError) -> None:
@@ -170,6 +212,21 @@ class ReadStats:
             self.bad_line_numbers.append(exc.line)
         if len(self.errors) < _MAX_KEPT_ERRORS:
             self.errors.append(exc)
+
+    def no_scans_message(self, path: str | Path) -> str:
+        """What to tell the user when a log gave no scan: ``"no laser scans found in F"``, followed by
+        the laser lines it holds that are not read and the scans that were skipped, if any."""
+        msg = f"no laser scans found in {path}"
+        unused = sorted(self.unused_laser_types.items())
+        if unused:
+            held = ", ".join(f"{n} {kind} line{'s' if n != 1 else ''}" for kind, n in unused)
+            verb = "are" if len(unused) > 1 or unused[0][1] != 1 else "is"
+            msg += f"; it holds {held}, which {verb} not read: pfslam reads {READ_LASER_TYPES}"
+        if self.scans_without_pose:
+            msg += f"; {self.scans_without_pose} RAWLASER scans before the first ODOM line were skipped"
+        if self.bad_lines:
+            msg += f"; {self.bad_lines} malformed lines were skipped"
+        return msg
 
 
 @dataclass
@@ -217,14 +274,91 @@ def is_gzip(path: str | Path) -> bool:
         return f.read(2) == GZIP_MAGIC
 
 
-def iter_lines(path: str | Path) -> Iterator[tuple[int, str]]:
+class _GzipBroken(Exception):
+    """Internal: the gzip stream ends in damage (after everything decodable has been yielded)."""
+
+
+class _Gunzip:
+    """Incremental gzip decoder over one or more members, zero padding between members allowed."""
+
+    def __init__(self) -> None:
+        self.d = zlib.decompressobj(wbits=31)
+        self.between = False  # after a complete member, before the next one starts
+
+    def copy(self) -> _Gunzip:
+        c = _Gunzip.__new__(_Gunzip)
+        c.d = self.d.copy()
+        c.between = self.between
+        return c
+
+    def feed(self, data: bytes) -> list[bytes]:
+        out = []
+        while data:
+            if self.between:
+                data = data.lstrip(b"\0")
+                if not data:
+                    break
+                self.d = zlib.decompressobj(wbits=31)
+                self.between = False
+            chunk = self.d.decompress(data)
+            if chunk:
+                out.append(chunk)
+            if not self.d.eof:
+                break
+            data = self.d.unused_data
+            self.between = True
+        return out
+
+    @property
+    def complete(self) -> bool:
+        return self.between
+
+
+def _gunzip_chunks(raw: io.BufferedReader) -> Iterator[bytes]:
+    """The decompressed bytes of a gzip file, chunk by chunk.  At damage (corrupt deflate data, a bad
+    CRC or length, a truncated stream) everything decodable before it is yielded, to the byte, and then
+    :class:`_GzipBroken` is raised with the reason."""
+    z = _Gunzip()
+    while True:
+        data = raw.read(_CHUNK)
+        if not data:
+            break
+        saved = z.copy()
+        try:
+            out = z.feed(data)
+        except zlib.error as exc:
+            # redo this chunk one byte at a time from the saved state to keep every decodable byte
+            z = saved
+            for k in range(len(data)):
+                try:
+                    part = z.feed(data[k : k + 1])
+                except zlib.error:
+                    break
+                yield from part
+            raise _GzipBroken(f"corrupt gzip data: {exc}") from None
+        yield from out
+    if not z.complete:
+        raise _GzipBroken("the gzip stream ends before its end-of-stream marker (truncated file)")
+
+
+def _plain_chunks(raw: io.BufferedReader) -> Iterator[bytes]:
+    while True:
+        data = raw.read(_CHUNK)
+        if not data:
+            return
+        yield data
+
+
+def iter_lines(path: str | Path, *, encoding: str = "ascii") -> Iterator[tuple[int, str]]:
     """Stream the lines of a text file, gzip or plain (detected by magic bytes).
 
-    Yields ``(line_number, text)`` with 1-based numbers and the line ending (``\\n`` or ``\\r\\n``)
-    removed; bytes that are not ASCII are decoded as U+FFFD.  A final line without a newline is
-    yielded too -- except in a damaged gzip stream, where the complete lines are yielded and then
-    :class:`DataFormatError` is raised at the last complete line, with the incomplete tail as
-    ``found``.  Reads 64 KiB at a time.
+    Yields ``(line_number, text)`` with 1-based numbers and the line ending removed.  ``\\n``,
+    ``\\r\\n`` and a lone ``\\r`` (old Mac files) all end a line.  A UTF-8 byte-order mark at the start
+    of the file is dropped.  Bytes that do not decode (``encoding``, default ASCII) are read as U+FFFD.
+    A final line without a line ending is yielded too -- except in a damaged gzip stream (corrupt data,
+    bad CRC, truncated): there every complete line decodable before the damage is yielded (as much as
+    ``zcat`` recovers), then :class:`DataFormatError` is raised naming the last complete line, with the
+    incomplete tail as ``found``.  Reads 64 KiB at a time.
 
     Raises
     ------
@@ -237,44 +371,53 @@ def iter_lines(path: str | Path) -> Iterator[tuple[int, str]]:
     with open(path, "rb") as raw:
         gz = raw.read(2) == GZIP_MAGIC
         raw.seek(0)
-        stream: io.RawIOBase | gzip.GzipFile = gzip.GzipFile(fileobj=raw, mode="rb") if gz else raw
+        chunks = _gunzip_chunks(raw) if gz else _plain_chunks(raw)
+        buf = b""
+        lineno = 0
+        at_start = True
         try:
-            read = stream.read1 if gz else stream.read
-            buf = b""
-            lineno = 0
-            while True:
-                try:
-                    chunk = read(_CHUNK)
-                except (EOFError, zlib.error, gzip.BadGzipFile) as exc:
-                    tail = buf.decode("ascii", errors="replace")
-                    if len(tail) > 60:
-                        tail = tail[:60] + "..."
-                    raise DataFormatError(
-                        path,
-                        lineno,
-                        f"a complete gzip stream after this line ({type(exc).__name__}: {exc})",
-                        tail or "<end of data>",
-                    ) from exc
-                if not chunk:
-                    break
+            for chunk in chunks:
                 buf += chunk
-                if b"\n" not in chunk:
+                if at_start:
+                    if len(buf) < len(_BOM) and _BOM.startswith(buf):
+                        continue
+                    if buf.startswith(_BOM):
+                        buf = buf[len(_BOM) :]
+                    at_start = False
+                if b"\n" not in chunk and b"\r" not in chunk:
                     continue
-                parts = buf.split(b"\n")
-                buf = parts.pop()
+                parts, buf = _split_lines(buf, final=False)
                 for part in parts:
                     lineno += 1
-                    if part.endswith(b"\r"):
-                        part = part[:-1]
-                    yield lineno, part.decode("ascii", errors="replace")
-            if buf:
-                lineno += 1
-                if buf.endswith(b"\r"):
-                    buf = buf[:-1]
-                yield lineno, buf.decode("ascii", errors="replace")
-        finally:
-            if gz:
-                stream.close()
+                    yield lineno, part.decode(encoding, errors="replace")
+        except _GzipBroken as exc:
+            tail = buf.decode(encoding, errors="replace")
+            if len(tail) > 60:
+                tail = tail[:60] + "..."
+            raise DataFormatError(
+                path, lineno, f"a complete gzip stream after this line ({exc})", tail or "<end of data>"
+            ) from None
+        if at_start and buf.startswith(_BOM):
+            buf = buf[len(_BOM) :]
+        parts, rest = _split_lines(buf, final=True)
+        if rest:
+            parts.append(rest)
+        for part in parts:
+            lineno += 1
+            yield lineno, part.decode(encoding, errors="replace")
+
+
+def _split_lines(buf: bytes, *, final: bool) -> tuple[list[bytes], bytes]:
+    """Complete lines of ``buf`` and the rest.  A ``\\r`` at the very end is kept back unless ``final``
+    (it may be the first half of ``\\r\\n``)."""
+    keep = b""
+    if not final and buf.endswith(b"\r"):
+        buf, keep = buf[:-1], b"\r"
+    if b"\r" in buf:
+        parts = _EOL.split(buf)
+    else:
+        parts = buf.split(b"\n")
+    return parts, parts.pop() + keep
 
 
 # ---------------------------------------------------------------------------------------- parsing
@@ -435,11 +578,9 @@ def iter_carmen(
     path = Path(path)
     # state from PARAM lines
     try:
-        front_offset = _param_float(params, "robot_frontlaser_offset", positive=False)
-        front_side = _param_float(params, "robot_frontlaser_side_offset", positive=False) or 0.0
-        front_angle = _param_float(params, "robot_frontlaser_angular_offset", positive=False) or 0.0
         front_max = _param_float(params, "robot_front_laser_max", positive=True)
         rear_max = _param_float(params, "robot_rear_laser_max", positive=True)
+        mount = {name: _param_float(params, name, positive=False) for name in _MOUNT_PARAMS}
     except _Bad as exc:
         raise ValueError(f"params: expected {exc.expected}, found {exc.found!r}") from None
 
@@ -450,6 +591,13 @@ def iter_carmen(
     last_beams = -1
     warned_beams = False
     warned_time = False
+    warned_no_pose = False
+    # lasers whose scans come with poses (ROBOTLASER1/FLASER, ROBOTLASER2/RLASER): their RAWLASER
+    # lines are the same scans again and are skipped; decided from the head of the file, then updated
+    with_pose = {_SIDE[k] for k in _head_kinds(path) if k in _SIDE and not k.startswith("RAW")}
+    raw_read = {"front": 0, "rear": 0}
+    duplicates: dict[str, int] = {}
+    unused: dict[str, tuple[int, int]] = {}  # type -> (count, first line) in this file
     lines = iter_lines(path)
 
     while True:
@@ -485,25 +633,24 @@ def iter_carmen(
                 ang = angles.get(-math.pi / 2, res, n)
                 if kind == "FLASER":
                     mr = front_max if front_max is not None else DEFAULT_SICK_MAX_RANGE
-                    off = between(opose, lpose)
                 else:
                     mr = rear_max if rear_max is not None else DEFAULT_SICK_MAX_RANGE
-                    off = between(opose, lpose)
+                off = between(opose, lpose)
                 parts = (ranges, ang, mr, lpose, opose, off, t)
-            elif kind == "ROBOTLASER1":
+            elif kind in _ROBOTLASERS:
                 if len(toks) < 9:
-                    raise _Bad("at least 9 fields for ROBOTLASER1", f"{len(toks)} fields")
+                    raise _Bad(f"at least 9 fields for {kind}", f"{len(toks)} fields")
                 start = _finite(toks[2], "start angle")
                 res = _finite(toks[4], "angular resolution")
                 mr = _max_range(toks[5])
                 n = _count(toks[8], "number of readings")
                 if len(toks) < 10 + n:
                     raise _Bad(
-                        f"at least {10 + n} fields for ROBOTLASER1 with {n} readings", f"{len(toks)} fields"
+                        f"at least {10 + n} fields for {kind} with {n} readings", f"{len(toks)} fields"
                     )
                 m = _count(toks[9 + n], "number of remissions")
                 i = 10 + n + m
-                _check_len(toks, i + 12, i + 14, f"ROBOTLASER1 with {n} readings and {m} remissions")
+                _check_len(toks, i + 12, i + 14, f"{kind} with {n} readings and {m} remissions")
                 ranges = _ranges(toks, 9, n)
                 lpose = _pose(toks, i, "laser pose")
                 opose = _pose(toks, i + 3, "robot pose")
@@ -526,14 +673,37 @@ def iter_carmen(
                 _check_len(toks, i + 1, i + 3, f"{kind} with {n} readings and {m} remissions")
                 ranges = _ranges(toks, 9, n)
                 t = _finite(toks[i], "IPC timestamp")
+                side = _SIDE.get(kind)
+                if side in with_pose:
+                    duplicates[kind] = duplicates.get(kind, 0) + 1
+                    stats.duplicate_scans[kind] = stats.duplicate_scans.get(kind, 0) + 1
+                    if duplicates[kind] == 1:
+                        warnings.warn(
+                            f"{path}:{lineno}: skipping the {kind} lines: the log holds the {side} laser's "
+                            f"scans with poses as {' or '.join(_WITH_POSE[side])} lines too (the same "
+                            "scans); skipped lines are counted in ReadStats.duplicate_scans",
+                            DataFormatWarning,
+                            stacklevel=2,
+                        )
+                    continue
                 if last_odom is None:
                     stats.scans_without_pose += 1
-                    opose = np.zeros(3)
-                else:
-                    opose = last_odom.copy()
+                    if not warned_no_pose:
+                        warned_no_pose = True
+                        warnings.warn(
+                            f"{path}:{lineno}: {kind} scan before the first ODOM line has no pose and is "
+                            "skipped (further ones are counted in ReadStats.scans_without_pose)",
+                            DataFormatWarning,
+                            stacklevel=2,
+                        )
+                    continue
+                opose = last_odom.copy()
                 off = np.zeros(3)
-                if kind == "RAWLASER1" and front_offset is not None:
-                    off[:] = (front_offset, front_side, front_angle)
+                if side is not None:
+                    vals = [mount[f"robot_{side}laser{s}offset"] for s in ("_", "_side_", "_angular_")]
+                    if any(v is not None for v in vals):
+                        off[:] = [v or 0.0 for v in vals]
+                    raw_read[side] += 1
                 parts = (ranges, angles.get(start, res, n), mr, compose(opose, off), opose, off, t)
             elif kind == "ODOM":
                 _check_len(toks, 8, 10, "ODOM")
@@ -547,19 +717,15 @@ def iter_carmen(
                     stats.backward_odometry_timestamps += 1
                 last_odom_t = t
                 stats.odometry += 1
-                yield Odometry(timestamp=t, pose=pose, tv=tv, rv=rv, line=lineno)
+                yield Odometry(timestamp=t, pose=pose.copy(), tv=tv, rv=rv, line=lineno)
                 continue
             elif kind == "PARAM":
                 if len(toks) < 3:
                     raise _Bad("PARAM name value", text)
                 name, value = toks[1], toks[2]
                 trial = {name: value}
-                if name == "robot_frontlaser_offset":
-                    front_offset = _param_float(trial, name, positive=False)
-                elif name == "robot_frontlaser_side_offset":
-                    front_side = _param_float(trial, name, positive=False)
-                elif name == "robot_frontlaser_angular_offset":
-                    front_angle = _param_float(trial, name, positive=False)
+                if name in _MOUNT_PARAMS:
+                    mount[name] = _param_float(trial, name, positive=False)
                 elif name == "robot_front_laser_max":
                     front_max = _param_float(trial, name, positive=True)
                 elif name == "robot_rear_laser_max":
@@ -570,6 +736,10 @@ def iter_carmen(
             elif _NAME.match(kind):
                 stats.unknown += 1
                 stats.unknown_types[kind] = stats.unknown_types.get(kind, 0) + 1
+                if "LASER" in kind.upper():
+                    stats.unused_laser_types[kind] = stats.unused_laser_types.get(kind, 0) + 1
+                    count, first = unused.get(kind, (0, lineno))
+                    unused[kind] = (count + 1, first)
                 continue
             else:
                 raise _Bad("a CARMEN message name or '#'", kind[:60])
@@ -579,6 +749,19 @@ def iter_carmen(
                 raise exc from None
             stats._bad(exc)
             continue
+
+        side = _SIDE.get(kind)
+        if side is not None and not kind.startswith("RAW") and side not in with_pose:
+            with_pose.add(side)  # from here on, this laser's RAWLASER lines are duplicates
+            if raw_read[side]:
+                raw = "RAWLASER1" if side == "front" else "RAWLASER2"
+                warnings.warn(
+                    f"{path}:{lineno}: the first {kind} line comes after {raw_read[side]} {raw} lines, "
+                    f"which were read; the {raw} lines after it are skipped as duplicates (counted in "
+                    "ReadStats.duplicate_scans)",
+                    DataFormatWarning,
+                    stacklevel=2,
+                )
 
         # a scan: fix invalid ranges, count, check the stream
         ranges, ang, mr, lpose, opose, off, t = parts
@@ -625,6 +808,29 @@ def iter_carmen(
             laser_offset=np.asarray(off, dtype=np.float64),
             line=lineno,
         )
+
+    for kind, (count, first) in unused.items():
+        warnings.warn(
+            f"{path}: {count} {kind} line{'s' if count != 1 else ''} (the first on line {first}) "
+            f"skipped: {kind} messages are not read (pfslam reads {READ_LASER_TYPES}); counted in "
+            "ReadStats.unused_laser_types",
+            DataFormatWarning,
+            stacklevel=2,
+        )
+
+
+def _head_kinds(path: Path) -> set[str]:
+    """The message names in the first :data:`_HEAD_LINES` lines (damage in the file ends the look)."""
+    kinds: set[str] = set()
+    try:
+        for lineno, text in iter_lines(path):
+            if lineno > _HEAD_LINES:
+                break
+            kind = text.split(None, 1)[0] if text.strip() else ""
+            kinds.add(kind)
+    except DataFormatError:
+        pass
+    return kinds
 
 
 def read_carmen(path: str | Path, **kw) -> CarmenLog:

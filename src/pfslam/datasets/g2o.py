@@ -36,17 +36,23 @@ when its third information number (TORO's ``inf_ss``, which must be positive) is
 
 ``BR`` (bearing-range) records are turned into point measurements ``r (cos b, sin b)`` with the
 information of the first-order propagated covariance ``J diag(σ_r², σ_b²) Jᵀ``; this linearization
-is the only lossy conversion.  Records of any other type are counted in :attr:`PoseGraph.skipped`;
-blank lines and lines starting with ``#`` are comments.
+is the only lossy conversion.  Records of any other type are counted in :attr:`PoseGraph.skipped`
+(first line in :attr:`PoseGraph.skipped_first_line`) and reported by one
+:class:`~pfslam.datasets.errors.DataFormatWarning` per type (a misspelled ``EDGE_SE2x`` is named with
+the tag it resembles); blank lines and lines starting with ``#`` are comments, a UTF-8 byte-order mark
+at the start of the file is dropped.  When a file declares vertices, an edge must join declared ones
+(pose ends against the pose vertices; landmark ends against the landmark vertices, if any are
+declared), and an information matrix given as such (g2o, TORO) must not have a negative diagonal entry
+(it would not be positive semi-definite): both are :class:`DataFormatError` naming the line.
 """
 
 from __future__ import annotations
 
+import difflib
 import gzip
-import io
 import math
 import os
-import zlib
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -54,7 +60,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from pfslam.datasets.errors import DataFormatError
+from pfslam.datasets.carmen import iter_lines
+from pfslam.datasets.errors import DataFormatError, DataFormatWarning
 from pfslam.geometry.se2 import compose, inverse, transform_points, wrap_angle
 
 Array = NDArray[np.float64]
@@ -105,7 +112,10 @@ class PoseGraph:
     equivalences : ndarray, shape (Q, 2), int64
         Pose id pairs named by ``EQUIV`` records (GTSAM ``.graph``).
     skipped : dict[str, int]
-        Counts of records of types this reader does not use, by tag.
+        Counts of records of types this reader does not use, by tag (each type is also reported by one
+        :class:`~pfslam.datasets.errors.DataFormatWarning` with its count and first line).
+    skipped_first_line : dict[str, int]
+        The line of the first record of each skipped type.
     bad_lines : tuple[int, ...]
         Lines skipped as malformed (only with ``skip_bad_lines=True``).
     format : str
@@ -127,6 +137,7 @@ class PoseGraph:
     skipped: dict[str, int] = field(default_factory=dict)
     bad_lines: tuple[int, ...] = ()
     format: str = "g2o"
+    skipped_first_line: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         V = self.pose_ids.shape[0] if self.pose_ids.ndim == 1 else -1
@@ -321,7 +332,7 @@ def _index(sorted_ids: IntArray, ids: NDArray[np.integer] | int, kind: str) -> I
 # reading
 
 
-def _open_text(path: str | os.PathLike) -> io.TextIOBase:
+def _open_text(path: str | os.PathLike):
     """Open a text file, gzip-compressed or plain (decided by the magic bytes, not the name)."""
     with open(path, "rb") as f:
         magic = f.read(2)
@@ -331,14 +342,11 @@ def _open_text(path: str | os.PathLike) -> io.TextIOBase:
 
 
 def _iter_lines(path: str | os.PathLike) -> Iterator[tuple[int, str]]:
-    """``(line number from 1, text)``; a broken gzip stream becomes :class:`DataFormatError`."""
-    n = 0
-    try:
-        with _open_text(path) as f:
-            for n, text in enumerate(f, start=1):
-                yield n, text
-    except (EOFError, zlib.error, gzip.BadGzipFile) as exc:
-        raise DataFormatError(path, n + 1, "a complete gzip stream", str(exc)) from exc
+    """``(line number from 1, text)`` of a text file, gzip or plain (by magic bytes), UTF-8 (bad bytes
+    read as U+FFFD, a byte-order mark at the start dropped, ``\n``/``\r\n``/``\r`` line ends).  A
+    damaged gzip stream yields every complete line before the damage and then raises
+    :class:`DataFormatError` (:func:`pfslam.datasets.carmen.iter_lines`)."""
+    return iter_lines(path, encoding="utf-8")
 
 
 def _line_text(path: str | os.PathLike, n: int) -> str:
@@ -417,12 +425,20 @@ def _finite(info: Array) -> Array:
     return info
 
 
+def _psd_diagonal(info: Array) -> Array:
+    """An information matrix given as such must be positive semi-definite; a negative diagonal entry
+    (a typo, or a covariance-form file read as information) can not be."""
+    if np.any(np.diagonal(info) < 0):
+        raise _Bad("a positive semi-definite information matrix (a diagonal entry is negative)")
+    return info
+
+
 def _info3(fmt: str, v: list[float]) -> Array:
     a, b, c, d, e, f = v
     if fmt == "g2o":
-        return np.array([[a, b, c], [b, d, e], [c, e, f]])
+        return _psd_diagonal(np.array([[a, b, c], [b, d, e], [c, e, f]]))
     if fmt == "toro":  # inf_ff inf_fs inf_ss inf_rr inf_fr inf_sr
-        return np.array([[a, b, e], [b, c, f], [e, f, d]])
+        return _psd_diagonal(np.array([[a, b, e], [b, c, f], [e, f, d]]))
     if fmt == "isam":
         r = np.array([[a, b, c], [0.0, d, e], [0.0, 0.0, f]])
         with np.errstate(over="ignore", invalid="ignore"):
@@ -434,7 +450,7 @@ def _info3(fmt: str, v: list[float]) -> Array:
 def _info2(fmt: str, v: list[float]) -> Array:
     a, b, c = v
     if fmt in ("g2o", "toro"):
-        return np.array([[a, b], [b, c]])
+        return _psd_diagonal(np.array([[a, b], [b, c]]))
     if fmt == "isam":
         r = np.array([[a, b], [0.0, c]])
         with np.errstate(over="ignore", invalid="ignore"):
@@ -514,8 +530,14 @@ def read_g2o(path: str | os.PathLike, *, format: str = "auto", skip_bad_lines: b
     DataFormatError
         ``(path, line, expected, found)`` for the first malformed record (a wrong number of fields, a
         non-integer or negative id, a non-finite number, a duplicate vertex, a pose id used as a
-        landmark in g2o's shared id space, a non-positive-definite covariance, a self-loop edge) or a
-        broken gzip stream.
+        landmark in g2o's shared id space, an edge to a vertex the file does not declare (when it
+        declares vertices), an information matrix with a negative diagonal entry, a
+        non-positive-definite covariance, a self-loop edge) or a broken gzip stream.
+
+    Warns
+    -----
+    DataFormatWarning
+        Once per record type that is skipped, with its count and first line.
     ValueError
         If ``format`` is not one of the above.
     """
@@ -537,7 +559,12 @@ def read_g2o(path: str | os.PathLike, *, format: str = "auto", skip_bad_lines: b
     fixed: list[int] = []
     equiv: list[tuple[int, int]] = []
     skipped: dict[str, int] = {}
+    skipped_first: dict[str, int] = {}
     bad: list[int] = []
+
+    def skip(n: int, tag: str) -> None:
+        skipped[tag] = skipped.get(tag, 0) + 1
+        skipped_first.setdefault(tag, n)
 
     def fail(n: int, expected: str, text: str) -> None:
         if not skip_bad_lines:
@@ -551,12 +578,12 @@ def read_g2o(path: str | os.PathLike, *, format: str = "auto", skip_bad_lines: b
         tag = toks[0]
         if fmt is None:
             if tag not in _G2O_TAGS | {"VERTEX2", "EDGE2", "BR", "EQUIV", "ODOMETRY", "LANDMARK"}:
-                skipped[tag] = skipped.get(tag, 0) + 1
+                skip(n, tag)
                 continue
             fmt = _detect(path, tag, toks)
         layout = _LAYOUT[fmt].get(tag)
         if layout is None:
-            skipped[tag] = skipped.get(tag, 0) + 1
+            skip(n, tag)
             continue
         kind, nf, desc = layout
         if nf >= 0 and len(toks) - 1 != nf:
@@ -618,6 +645,42 @@ def read_g2o(path: str | os.PathLike, *, format: str = "auto", skip_bad_lines: b
     fmt = fmt or "g2o"
     shared = fmt == "g2o"
 
+    # when the file declares vertices, every edge end must be one of them (a typo in an id would
+    # otherwise make a new vertex with no value); pose ends against the pose vertices, landmark ends
+    # against the landmark vertices (g2o: one id space, the kinds are checked below)
+    declared_p = set(pose_vals) | set(lm_vals) if shared else set(pose_vals)
+    declared_l = set(lm_vals) | set(pose_vals) if shared else set(lm_vals)
+    undeclared: list[tuple[int, int]] = []  # (line, id)
+    keep_e, keep_l = [], []
+    for k, (i, j) in enumerate(edges):
+        missing = [v for v in (i, j) if pose_vals and v not in declared_p]
+        if missing:
+            undeclared.append((edge_lines[k], missing[0]))
+        else:
+            keep_e.append(k)
+    for k, (i, j) in enumerate(ledges):
+        missing = ([i] if pose_vals and i not in declared_p else []) + (
+            [j] if lm_vals and j not in declared_l else []
+        )
+        if missing:
+            undeclared.append((ledge_lines[k], missing[0]))
+        else:
+            keep_l.append(k)
+    if undeclared:
+        n0, v0 = min(undeclared)
+        if not skip_bad_lines:
+            raise DataFormatError(
+                path,
+                n0,
+                f"an edge between vertices declared in the file (vertex {v0} is not declared)",
+                _short(_line_text(path, n0)),
+            )
+        bad.extend(n for n, _ in undeclared)
+        edges, meas, infos, edge_lines = ([a[k] for k in keep_e] for a in (edges, meas, infos, edge_lines))
+        ledges, lmeas, linfos, ledge_lines = (
+            [a[k] for k in keep_l] for a in (ledges, lmeas, linfos, ledge_lines)
+        )
+
     # ids referenced only by edges; in a shared id space an edge end must be of the right kind
     lm_edge_ids = {j for _, j in ledges}
     pose_edge_ids = {i for e in edges for i in e} | {i for i, _ in ledges}
@@ -645,6 +708,17 @@ def read_g2o(path: str | os.PathLike, *, format: str = "auto", skip_bad_lines: b
         lm_edge_ids = {j for _, j in ledges}
         pose_edge_ids = {i for e in edges for i in e} | {i for i, _ in ledges}
 
+    for tag, count in skipped.items():
+        like = difflib.get_close_matches(tag, list(_LAYOUT[fmt]), n=1, cutoff=0.8)
+        hint = f" (did you mean {like[0]}?)" if like else ""
+        warnings.warn(
+            f"{path}: {count} {tag} record{'s' if count != 1 else ''} skipped (the first on line "
+            f"{skipped_first[tag]}): not a {fmt} record type this reader uses{hint}; counted in "
+            "PoseGraph.skipped",
+            DataFormatWarning,
+            stacklevel=2,
+        )
+
     pose_ids = np.array(sorted(set(pose_vals) | pose_edge_ids), dtype=np.int64)
     lm_ids = np.array(sorted(set(lm_vals) | lm_edge_ids), dtype=np.int64)
     nan3, nan2 = (np.nan,) * 3, (np.nan,) * 2
@@ -668,6 +742,7 @@ def read_g2o(path: str | os.PathLike, *, format: str = "auto", skip_bad_lines: b
         skipped=skipped,
         bad_lines=tuple(sorted(bad)),
         format=fmt,
+        skipped_first_line=skipped_first,
     )
 
 

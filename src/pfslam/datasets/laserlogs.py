@@ -3,10 +3,11 @@
 :func:`open_laser_log` dispatches by format: CARMEN (:mod:`pfslam.datasets.carmen`: Killian, the
 semi-real and the corrected logs, simulator output), the DP-SLAM log format and the Mines ParisTech
 ``.dat`` format (both read here).  The format comes from the registry entry when the name or path is a
-known dataset, else from the first data line of the file.  Records are those of ``pfslam.types`` with
-the conventions of ``docs/design.md``; bad input behaves as in :mod:`pfslam.datasets.carmen`
-(``DataFormatError`` with file and line, ``skip_bad_lines``, NaN/inf/negative ranges -> max range,
-counted in :class:`~pfslam.datasets.carmen.ReadStats`).
+known dataset, else from the data lines at the start of the file (:func:`detect_format`: the first
+well-formed line of a format decides, so one broken line at the top does not).  Records are those
+of ``pfslam.types`` with the conventions of ``docs/design.md``; bad input behaves as in
+:mod:`pfslam.datasets.carmen` (``DataFormatError`` with file and line, ``skip_bad_lines``,
+NaN/inf/negative ranges -> max range, counted in :class:`~pfslam.datasets.carmen.ReadStats`).
 
 DP-SLAM logs (Eliazar & Parr, DP-SLAM 0.1.1 ``README``; Duke ``loop5``)
     Lines ``Odometry x y theta`` (m, m, rad; names matched without case, the README spells them
@@ -38,6 +39,7 @@ Mines ParisTech ``.dat`` (CoreSLAM, Steux & El Hamzaoui, ICARCV 2010; BreezySLAM
 from __future__ import annotations
 
 import math
+import re
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
@@ -78,6 +80,7 @@ MINES_LASER_OFFSET = (0.145, 0.0, 0.0)
 MINES_FIELDS = 707
 MINES_BEAMS = 682
 MINES_FIRST_RANGE = 24
+_CARMEN_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 
 
 def _check_max_range(max_range: float) -> float:
@@ -342,18 +345,54 @@ def iter_mines(
         )
 
 
-def detect_format(path: str | Path) -> str:
-    """``"carmen"``, ``"dpslam"`` or ``"mines"`` from the first data line of a file (gzip or plain)."""
-    for _, text in iter_lines(path):
-        toks = text.split()
-        if not toks or toks[0].startswith("#"):
-            continue
-        if toks[0].lower() in ("odometry", "laser"):
-            return "dpslam"
-        if toks[0].isdigit() and len(toks) == MINES_FIELDS:
-            return "mines"
-        return "carmen"
-    return "carmen"
+_DETECT_LINES = 50
+
+
+def detect_format(path: str | Path, *, skip_bad_lines: bool = False) -> str:
+    """``"carmen"``, ``"dpslam"`` or ``"mines"`` from the data lines at the start of a file (gzip or plain).
+
+    The first of the first :data:`_DETECT_LINES` data lines that is a *well-formed* line of one format
+    decides: ``Odometry``/``Laser`` (any case) -> DP-SLAM; 707 fields starting with an integer -> Mines;
+    a first token that is a message name -> CARMEN.  So one broken line at the top (a Mines line cut
+    short) does not decide the format.  If no line decides, a file whose data lines start with a
+    number is taken for Mines (its reader then names the line and the 707 fields it expected), anything
+    else for CARMEN.
+
+    Parameters
+    ----------
+    path : str or Path
+    skip_bad_lines : bool
+        As for the readers: a damaged gzip stream before the deciding line ends the look (the reader
+        then reports the damage, or with ``skip_bad_lines`` warns and stops there) instead of raising.
+
+    Raises
+    ------
+    DataFormatError
+        A damaged gzip stream before any line decided (unless ``skip_bad_lines``).
+    """
+    numeric = False
+    seen = 0
+    try:
+        for _, text in iter_lines(path):
+            toks = text.split()
+            if not toks or toks[0].startswith("#"):
+                continue
+            head = toks[0]
+            if head.lower() in ("odometry", "laser"):
+                return "dpslam"
+            if head.isdigit():
+                if len(toks) == MINES_FIELDS:
+                    return "mines"
+                numeric = True
+            elif _CARMEN_NAME.match(head):
+                return "carmen"
+            seen += 1
+            if seen >= _DETECT_LINES:
+                break
+    except DataFormatError:
+        if not skip_bad_lines:
+            raise
+    return "mines" if numeric else "carmen"
 
 
 def open_laser_log(
@@ -396,7 +435,11 @@ def open_laser_log(
         raise ValueError(f"{name_or_path}: {entry.name!r} is a {entry.kind} dataset, not a laser log")
     if path.is_dir():
         raise ValueError(f"{path}: a folder, not a laser log file")
-    fmt = entry.format if entry is not None else detect_format(path)
+    fmt = (
+        entry.format
+        if entry is not None
+        else detect_format(path, skip_bad_lines=kw.get("skip_bad_lines", False))
+    )
     if fmt == "carmen":
         if entry is not None and entry.max_range is not None and kw.get("max_range") is None:
             kw["max_range"] = entry.max_range
