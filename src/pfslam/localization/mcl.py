@@ -76,6 +76,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from pfslam.filters.resampling import get_resampler
 from pfslam.geometry import between, compose, wrap_angle
+from pfslam.interrupt import deferred_interrupt
 from pfslam.types import LaserScan
 
 from .cluster import PoseEstimate, dominant_cluster
@@ -1083,7 +1084,15 @@ class MCL:
         Returns
         -------
         MCLResult
-            On ``KeyboardInterrupt`` the scans processed so far are returned (``timings["interrupted"]``).
+            On ``KeyboardInterrupt`` the scans processed so far are returned (``timings["interrupted"]``),
+            the same as a run stopped after them (``callback`` returning ``False``).
+
+        Notes
+        -----
+        In the main thread a Ctrl-C is deferred to the end of the scan being processed
+        (:func:`pfslam.interrupt.deferred_interrupt`).  A ``KeyboardInterrupt`` that still arrives
+        as an exception (from ``records``, ``callback``, or a second Ctrl-C) keeps the scans whose
+        step was recorded, and the state after the last of them (:meth:`step` returns a new state).
         """
         if odom not in ("odom", "laser"):
             raise ValueError(f"run: odom must be 'odom' or 'laser', got {odom!r}")
@@ -1097,32 +1106,41 @@ class MCL:
         timings = {"motion": 0.0, "weighting": 0.0, "estimate": 0.0, "resampling": 0.0, "total": 0.0}
         interrupted = False
         i = 0
-        try:
-            for rec in records:
-                if not isinstance(rec, LaserScan):
-                    continue
-                op = rec.odom_pose if odom == "odom" else rec.laser_pose
-                t_step = time.perf_counter()
-                state, est = self.step(state, rec, op, rng)
-                step_s.append(time.perf_counter() - t_step)
-                for key, v in est.extra.get("timings", {}).items():
-                    timings[key] = timings.get(key, 0.0) + v
-                ts.append(rec.timestamp)
-                poses.append(est.pose)
-                covs.append(est.cov)
-                conv.append(est.converged)
-                upd.append(est.updated)
-                npart.append(est.n_particles)
-                wdom.append(est.weight)
-                pinj.append(est.extra.get("p_inject", 0.0))
-                lines.append(rec.line)
-                if progress is not None:
-                    progress.update(1)
-                if callback is not None and callback(i, rec, state, est) is False:
-                    break
-                i += 1
-        except KeyboardInterrupt:
-            interrupted = True
+        done = 0  # scans recorded; ``state`` is the state after them
+        lists = (ts, poses, covs, conv, upd, npart, wdom, pinj, lines, step_s)
+        with deferred_interrupt() as stop:
+            try:
+                for rec in records:
+                    if not isinstance(rec, LaserScan):
+                        continue
+                    if stop.requested:
+                        break
+                    op = rec.odom_pose if odom == "odom" else rec.laser_pose
+                    t_step = time.perf_counter()
+                    new, est = self.step(state, rec, op, rng)
+                    step_s.append(time.perf_counter() - t_step)
+                    ts.append(rec.timestamp)
+                    poses.append(est.pose)
+                    covs.append(est.cov)
+                    conv.append(est.converged)
+                    upd.append(est.updated)
+                    npart.append(est.n_particles)
+                    wdom.append(est.weight)
+                    pinj.append(est.extra.get("p_inject", 0.0))
+                    lines.append(rec.line)
+                    state, done = new, done + 1
+                    for key, v in est.extra.get("timings", {}).items():
+                        timings[key] = timings.get(key, 0.0) + v
+                    if progress is not None:
+                        progress.update(1)
+                    if callback is not None and callback(i, rec, state, est) is False:
+                        break
+                    i += 1
+            except KeyboardInterrupt:
+                interrupted = True
+                for lst in lists:  # a step caught before it was recorded in full
+                    del lst[done:]
+            interrupted = interrupted or stop.requested
         timings["interrupted"] = interrupted
         timings["updates"] = int(np.sum(upd)) if upd else 0
         return MCLResult(

@@ -43,6 +43,7 @@ from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from pfslam.geometry import compose, wrap_angle
+from pfslam.interrupt import deferred_interrupt
 from pfslam.models import RangeBearingModel
 from pfslam.slam.association import chi2_gate, jcbb, mahalanobis_sq, nearest_neighbor
 from pfslam.slam.frontends.base import (
@@ -691,7 +692,15 @@ class EKFSLAM:
         -------
         LandmarkSLAMResult
             On ``KeyboardInterrupt`` after the first step, the result of the steps done
-            (``stats["interrupted"]``).
+            (``stats["interrupted"]``), the same as that of a run over ``log.slice_steps`` of them.
+
+        Notes
+        -----
+        In the main thread a Ctrl-C is deferred to the end of the step (callback included) being
+        run (:func:`pfslam.interrupt.deferred_interrupt`).  A ``KeyboardInterrupt`` raised as an
+        exception during step ``s`` (by ``callback``, or a second Ctrl-C) drops that step: the state
+        is changed in place, so the part of it the result needs (the landmarks) is kept from before
+        each step.
         """
         t0 = time.perf_counter()
         S = log.n_steps
@@ -704,45 +713,56 @@ class EKFSLAM:
         n_new = 0
         n_pruned = 0
         interrupted = False
-        s = 0
-        try:
-            for s in range(S):
-                if s > 0:
-                    self.predict(state, log.motion[s], log.motion_cov[s])
-                z, R, ids = log.observations(s)
-                info = self.update(state, z, R, ids, max_range=log.max_range, fov=log.fov)
-                a = int(log.obs_offsets[s])
-                assoc[a : a + z.shape[0]] = info.associations
-                nis[s] = info.nis
-                dof[s] = info.dof
-                n_new += int(info.new.sum())
-                n_pruned += info.pruned
-                poses[s] = state.mean[:3]
-                covs[s] = state.cov[:3, :3]
-                if callback is not None:
-                    callback(s, state, info)
-                if progress is not None:
-                    progress.update(1)
-        except KeyboardInterrupt:  # keep what was done (docs/design.md, section CLI)
-            if s == 0:
-                raise
-            interrupted = True
-            log = log.slice_steps(s)
-            S = s
+        done = 0  # steps completed (callback and progress included)
+        kept = None  # (steps, _landmarks_of the state after them), taken before each step
+        with deferred_interrupt() as stop:
+            try:
+                for s in range(S):
+                    if stop.requested:
+                        break
+                    if s > 0:
+                        kept = (s, _landmarks_of(state))
+                        self.predict(state, log.motion[s], log.motion_cov[s])
+                    z, R, ids = log.observations(s)
+                    info = self.update(state, z, R, ids, max_range=log.max_range, fov=log.fov)
+                    a = int(log.obs_offsets[s])
+                    assoc[a : a + z.shape[0]] = info.associations
+                    nis[s] = info.nis
+                    dof[s] = info.dof
+                    poses[s] = state.mean[:3]
+                    covs[s] = state.cov[:3, :3]
+                    step_new, step_pruned = int(info.new.sum()), int(info.pruned)
+                    if callback is not None:
+                        callback(s, state, info)
+                    if progress is not None:
+                        progress.update(1)
+                    n_new, n_pruned, done = n_new + step_new, n_pruned + step_pruned, s + 1
+            except KeyboardInterrupt:  # keep what was done (docs/design.md, section CLI)
+                if done == 0:
+                    raise
+                interrupted = True
+            interrupted = interrupted or stop.requested
+        if done < S:
+            if done == 0:  # Ctrl-C before the first step was done: nothing to return
+                raise KeyboardInterrupt
+            log = log.slice_steps(done)
+            S = done
             poses, covs, nis, dof = poses[:S], covs[:S], nis[:S], dof[:S]
             assoc = assoc[: log.n_observations]
+        if kept is None or kept[0] != done:  # the state is between steps (not caught in one)
+            kept = (done, _landmarks_of(state))
+        landmarks, landmark_covs, landmark_ids, landmark_seen = kept[1]
         elapsed = time.perf_counter() - t0
-        L = state.n_landmarks
         return LandmarkSLAMResult(
             algorithm="ekf",
             times=log.times.copy(),
             poses=poses,
             filtered_poses=poses.copy(),
             pose_covs=covs,
-            landmarks=state.landmarks,
-            landmark_covs=state.landmark_covs,
-            landmark_ids=state.ids[:L].copy(),
-            landmark_seen=state.seen[:L].copy(),
+            landmarks=landmarks,
+            landmark_covs=landmark_covs,
+            landmark_ids=landmark_ids,
+            landmark_seen=landmark_seen,
             associations=assoc,
             odom_times=log.odom_times.copy(),
             trajectory=trajectory_at_odometry(log, poses),
@@ -762,3 +782,10 @@ class EKFSLAM:
                 "interrupted": interrupted,
             },
         )
+
+
+def _landmarks_of(state: EKFSLAMState) -> tuple[Array, Array, IntArray, IntArray]:
+    """What a run's result takes from the state: landmark means ``(L, 2)``, marginal covariances
+    ``(L, 2, 2)``, identities and observation counts ``(L,)`` (copies)."""
+    L = state.n_landmarks
+    return state.landmarks, state.landmark_covs, state.ids[:L].copy(), state.seen[:L].copy()

@@ -63,6 +63,7 @@ from numpy.typing import ArrayLike, NDArray
 from pfslam.filters.resampling import get_resampler
 from pfslam.filters.weights import log_normalize
 from pfslam.geometry import wrap_angle
+from pfslam.interrupt import deferred_interrupt
 from pfslam.slam.association import chi2_gate
 from pfslam.slam.frontends.base import LandmarkLog, LandmarkSLAMResult, trajectory_at_odometry
 
@@ -1028,7 +1029,16 @@ class FastSLAM:
         LandmarkSLAMResult
             ``poses``: the path of the most probable particle at the end, traced through its
             ancestors; ``filtered_poses`` / ``pose_covs``: weighted mean and covariance per step;
-            the map of that particle; ``associations``: its pairings (landmark ids).
+            the map of that particle; ``associations``: its pairings (landmark ids).  On Ctrl-C
+            after the first step, the result of the steps done (``stats["interrupted"]``), the same
+            as that of a run over ``log.slice_steps`` of them.
+
+        Notes
+        -----
+        In the main thread a Ctrl-C is deferred to the end of the step (callback included) being
+        run (:func:`pfslam.interrupt.deferred_interrupt`).  A ``KeyboardInterrupt`` raised as an
+        exception during step ``s`` (by ``callback``, or a second Ctrl-C) drops that step: the state
+        is changed in place, so the part of it the result needs is kept from before each step.
         """
         gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
         t0 = time.perf_counter()
@@ -1041,40 +1051,53 @@ class FastSLAM:
         fcov = np.empty((S, 3, 3))
         ess = np.empty(S)
         res = np.zeros(S, dtype=bool)
-        lw_last = state.logw.copy()
         assoc_hist: list[IntArray] = []
         zero = np.zeros(3)
         zero_cov = np.zeros((3, 3))
         interrupted = False
-        s = 0
-        try:
-            for s in range(S):
-                z, R, ids = log.observations(s)
-                mot = log.motion[s] if s > 0 else zero
-                mcov = log.motion_cov[s] if s > 0 else zero_cov
-                _, info = self.step(state, mot, mcov, z, R, ids, gen, max_range=log.max_range, fov=log.fov)
-                # weighted estimate before resampling = after (resampling keeps the distribution)
-                W = state.weights
-                fmean[s], fcov[s] = _weighted_pose(state.poses, W)
-                hist[s] = state.poses
-                anc[s] = info.ancestors
-                ess[s] = info.ess
-                res[s] = info.resampled
-                assoc_hist.append(info.associations)
-                lw_last = state.logw.copy()
-                if callback is not None:
-                    callback(s, state, info)
-                if progress is not None:
-                    progress.update(1)
-        except KeyboardInterrupt:  # keep what was done (docs/design.md, section CLI)
-            if s == 0:
-                raise
-            interrupted = True
-            log = log.slice_steps(s)
-            S = s
+        done = 0  # steps completed (callback and progress included)
+        kept = None  # (steps, _best_map of the state after them), taken before each step
+        with deferred_interrupt() as stop:
+            try:
+                for s in range(S):
+                    if stop.requested:
+                        break
+                    if s > 0:
+                        kept = (s, _best_map(state))
+                    z, R, ids = log.observations(s)
+                    mot = log.motion[s] if s > 0 else zero
+                    mcov = log.motion_cov[s] if s > 0 else zero_cov
+                    _, info = self.step(
+                        state, mot, mcov, z, R, ids, gen, max_range=log.max_range, fov=log.fov
+                    )
+                    # weighted estimate before resampling = after (resampling keeps the distribution)
+                    W = state.weights
+                    fmean[s], fcov[s] = _weighted_pose(state.poses, W)
+                    hist[s] = state.poses
+                    anc[s] = info.ancestors
+                    ess[s] = info.ess
+                    res[s] = info.resampled
+                    assoc_hist.append(info.associations)
+                    if callback is not None:
+                        callback(s, state, info)
+                    if progress is not None:
+                        progress.update(1)
+                    done = s + 1
+            except KeyboardInterrupt:  # keep what was done (docs/design.md, section CLI)
+                if done == 0:
+                    raise
+                interrupted = True
+            interrupted = interrupted or stop.requested
+        if done < S:
+            if done == 0:  # Ctrl-C before the first step was done: nothing to return
+                raise KeyboardInterrupt
+            log = log.slice_steps(done)
+            S = done
             hist, anc, fmean, fcov, ess, res = hist[:S], anc[:S], fmean[:S], fcov[:S], ess[:S], res[:S]
             assoc_hist = assoc_hist[:S]
-        best = int(np.argmax(lw_last))
+        if kept is None or kept[0] != done:  # the state is between steps (not caught in one)
+            kept = (done, _best_map(state))
+        best, slots_b, means_b, covs_b, seen_b, n_slots_b, pool_blocks, pool_used = kept[1]
         path = np.empty((S, 3))
         lineage = np.empty(S, dtype=np.int64)
         b = best
@@ -1083,7 +1106,6 @@ class FastSLAM:
             lineage[s] = b
             b = int(anc[s, b])
         # associations of the best particle's lineage (slot -> id)
-        slots_b, means_b, covs_b, seen_b = state.particle_map(best)
         assoc = np.full(log.n_observations, -1, dtype=np.int64)
         id_of = np.asarray(state.id_of_slot, dtype=np.int64)
         for s in range(S):
@@ -1119,13 +1141,24 @@ class FastSLAM:
                 "observations": int(log.n_observations),
                 "resamplings": int(res.sum()),
                 "landmarks_best": int(slots_b.size),
-                "slots_best": int(state.n_slots[best]),
+                "slots_best": n_slots_b,
                 "discarded": int(np.sum(assoc < 0)),
-                "pool_blocks": int(state.pool.capacity),
-                "pool_blocks_used": int(np.count_nonzero(state.pool.refcount)),
+                "pool_blocks": pool_blocks,
+                "pool_blocks_used": pool_used,
                 "interrupted": interrupted,
             },
         )
+
+
+def _best_map(state: FastSLAMState) -> tuple:
+    """What a run's result takes from the state: the most probable particle, its map
+    (:meth:`FastSLAMState.particle_map`), its slot count and the pool's blocks (all, used)."""
+    best = int(np.argmax(state.logw))
+    slots, means, covs, seen = state.particle_map(best)
+    return (
+        best, slots, means, covs, seen, int(state.n_slots[best]),
+        int(state.pool.capacity), int(np.count_nonzero(state.pool.refcount)),
+    )  # fmt: skip
 
 
 def _chol3(Q: Array) -> Array:

@@ -51,6 +51,7 @@ from pfslam.filters.resampling import get_resampler
 from pfslam.filters.weights import ess as ess_of
 from pfslam.filters.weights import log_normalize
 from pfslam.geometry import between, compose
+from pfslam.interrupt import deferred_interrupt
 from pfslam.types import LaserScan
 
 from .scanmatch import (
@@ -494,6 +495,9 @@ class GridSLAM:
         self.timings = {"scan_matching": 0.0, "map_update": 0.0, "resampling": 0.0, "total": 0.0}
         self._info = np.zeros((self.n, 4))
         self._nocorr = np.zeros((0, 3))
+        # True from the first change of the state in a step to its end: an interrupt then finds it
+        # half-updated (see :meth:`run`)
+        self._dirty = False
 
     # ------------------------------------------------------------------------------------ state
     @property
@@ -578,6 +582,7 @@ class GridSLAM:
         if self._odom_last is None:
             start = odom if self._initial is None else self._initial
             prep = prepare_scan(scan, p)
+            self._dirty = True
             self._poses[:] = start
             t1 = time.perf_counter()
             self.maps.insert(compose(start, prep.offset)[None, :], prep.ranges, prep.angles, prep.is_hit, [0])
@@ -587,20 +592,25 @@ class GridSLAM:
             self._commit_scan(scan, odom, True, prep)
             self._odom_update = odom
             self._t_update = scan.timestamp
+            self._dirty = False
             self.timings["total"] += time.perf_counter() - t0
             return True
+        # the odometry since the last update, kept in locals until the scan is committed
         d = between(self._odom_last, odom)
-        self._lin += math.hypot(d[0], d[1])
-        self._ang += abs(d[2])
-        self._var += motion_std(d, p.srr, p.srt, p.str, p.stt) ** 2
-        self._odom_last = odom
-        due = self._lin >= p.linearUpdate or self._ang >= p.angularUpdate
+        lin = self._lin + math.hypot(d[0], d[1])
+        ang = self._ang + abs(d[2])
+        var = self._var + motion_std(d, p.srr, p.srt, p.str, p.stt) ** 2
+        due = lin >= p.linearUpdate or ang >= p.angularUpdate
         if p.temporalUpdate >= 0 and scan.timestamp - self._t_update > p.temporalUpdate:
             due = True
         if not due:
-            self._commit_scan(scan, odom, False, prepare_scan(scan, p) if p.refine_between else None)
+            prep = prepare_scan(scan, p) if p.refine_between else None
+            self._dirty = True
+            self._lin, self._ang, self._var, self._odom_last = lin, ang, var, odom
+            self._commit_scan(scan, odom, False, prep)
         else:
-            self._update(scan, odom, k, rng)
+            self._update(scan, odom, k, var, rng)
+        self._dirty = False
         self.timings["total"] += time.perf_counter() - t0
         return due
 
@@ -613,12 +623,14 @@ class GridSLAM:
         if prep is not None and not update and self.params.refine_between:
             self._kept[len(self._times) - 1] = prep
 
-    def _update(self, scan: LaserScan, odom: Array, k: int, rng: np.random.Generator) -> None:
+    def _update(self, scan: LaserScan, odom: Array, k: int, var: Array, rng: np.random.Generator) -> None:
+        """An update with the scan; ``var`` the odometry variances summed since the last one.  The
+        state is changed only after the scan match (``_dirty`` from there on)."""
         p = self.params
         prep = prepare_scan(scan, p)
         delta = between(self._odom_update, odom)
         pred = np.ascontiguousarray(compose(self._poses, delta))
-        std = np.sqrt(self._var)
+        std = np.sqrt(var)
         z = rng.standard_normal((self.n, 3))
         new = np.empty((self.n, 3))
         inc = np.empty(self.n)
@@ -637,8 +649,10 @@ class GridSLAM:
         )  # fmt: skip
         t2 = time.perf_counter()
         self.timings["scan_matching"] += t2 - t1
-        self._failed += int(self._info[:, INFO_FAILED].sum())
+        failed = int(self._info[:, INFO_FAILED].sum())
         logw, _ = log_normalize(self._logw + inc, all_zero="uniform")
+        self._dirty = True
+        self._failed += failed
         m.insert(compose(new, prep.offset), prep.ranges, prep.angles, prep.is_hit)
         t3 = time.perf_counter()
         self.timings["map_update"] += t3 - t2
@@ -690,20 +704,37 @@ class GridSLAM:
         Returns
         -------
         GridSLAMResult
-            Also when interrupted (Ctrl-C): then ``interrupted`` is True and it holds the scans done.
+            Also when interrupted (Ctrl-C): then ``interrupted`` is True and it holds the scans done,
+            the same, bit for bit, as a run with ``max_scans`` that number of scans.
+
+        Notes
+        -----
+        In the main thread a Ctrl-C is deferred to the end of the scan being processed
+        (:func:`pfslam.interrupt.deferred_interrupt`): the maps are changed in place, and an
+        interrupt in the middle of an update would leave them holding one scan more than the
+        trajectory.  A ``KeyboardInterrupt`` that still arrives as an exception (raised by
+        ``records`` or ``callback``, or a second Ctrl-C while the first is deferred) ends the run the
+        same way when it finds the state between two changes; one that finds it half-updated
+        propagates, since no consistent result exists then.
         """
         interrupted = False
-        try:
-            for rec in records:
-                if not isinstance(rec, LaserScan):
-                    continue
-                if max_scans is not None and self.n_scans >= max_scans:
-                    break
-                updated = self.step(rec, rng)
-                if callback is not None:
-                    callback(self, updated)
-        except KeyboardInterrupt:
-            interrupted = True
+        with deferred_interrupt() as stop:
+            try:
+                for rec in records:
+                    if not isinstance(rec, LaserScan):
+                        continue
+                    if max_scans is not None and self.n_scans >= max_scans:
+                        break
+                    if stop.requested:
+                        break
+                    updated = self.step(rec, rng)
+                    if callback is not None:
+                        callback(self, updated)
+            except KeyboardInterrupt:
+                if self._dirty:
+                    raise
+                interrupted = True
+            interrupted = interrupted or stop.requested
         return self.result(interrupted=interrupted)
 
     # ------------------------------------------------------------------------------------ output
@@ -787,6 +818,11 @@ def warmup(params: GridSLAMParams | None = None) -> float:
     """Compile (or load from numba's cache) every kernel a run uses, on a tiny synthetic run.
 
     Returns the seconds it took, so that timings of real runs can leave compilation out.
+
+    Raises
+    ------
+    KeyboardInterrupt
+        On Ctrl-C, also one the tiny run caught (its result is not wanted).
     """
     t0 = time.perf_counter()
     p = (GridSLAMParams() if params is None else params).replace(particles=2, refine_between=True)
@@ -804,5 +840,6 @@ def warmup(params: GridSLAMParams | None = None) -> float:
         scans.append(LaserScan(float(k), rr, angles, 20.0, pose.copy(), pose.copy()))
     for prop in ("improved", "odometry"):
         slam = GridSLAM(p.replace(proposal=prop, linearUpdate=0.5, resampleThreshold=1.0))
-        slam.run(scans, np.random.default_rng(0))
+        if slam.run(scans, np.random.default_rng(0)).interrupted:
+            raise KeyboardInterrupt
     return time.perf_counter() - t0
