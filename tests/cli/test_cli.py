@@ -277,3 +277,17 @@ def test_missing_mrclam_file_is_a_clear_error(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and "Traceback" not in err, err
     assert "Groundtruth" in err and err.count(str(folder)) <= 2, err
+
+
+def test_reader_warnings_are_one_line_messages(tmp_path, capsys):
+    """A log of laser records the reader does not use: one ``pfslam: warning:`` line naming them, no
+    Python source line, then the error saying what the file holds."""
+    log = tmp_path / "rem.clf"
+    log.write_text("".join(f"REMISSIONFLASER 2 1.0 1.0 0 0 0 0 0 0 {i}.0 host {i}.0\n" for i in range(3)))
+    rc = main(["slam", "grid", str(log), "--out", str(tmp_path / "o"), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "Traceback" not in err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert lines[0].startswith("pfslam: warning: ") and "REMISSIONFLASER" in lines[0]
+    assert lines[-1].startswith("pfslam: error: no laser scans found") and "3 REMISSIONFLASER lines" in err
+    assert len(lines) == 2

@@ -251,6 +251,7 @@ def _animate(grid, frames, path: Path) -> int:
 def run(args) -> int:
     import numpy as np
 
+    from pfslam.datasets.carmen import ReadStats
     from pfslam.datasets.errors import DataFormatError
     from pfslam.geometry import between
     from pfslam.localization import MCL, KLDConfig
@@ -296,13 +297,14 @@ def run(args) -> int:
     reference = load_poses(args.reference) if args.reference else None
 
     # read the scans (the whole log: localization needs them in order anyway)
-    records = open_log(args.log, data=args.data, skip_bad_lines=args.skip_bad_lines)
+    stats = ReadStats()
+    records = open_log(args.log, data=args.data, skip_bad_lines=args.skip_bad_lines, stats=stats)
     try:
         scans = [r for r in records if isinstance(r, LaserScan)]
     except DataFormatError as exc:
         raise input_error(args.log, exc) from exc
     if not scans:
-        raise InputError(f"{args.log}: expected laser scans, found none")
+        raise InputError(stats.no_scans_message(args.log))
     t_read = time.perf_counter() - t_start
 
     fine, coarse = _models(args, float(scans[0].max_range))

@@ -190,6 +190,7 @@ def run_refine(args) -> int:
     import numpy as np
 
     from pfslam.datasets import read_relations, registry
+    from pfslam.datasets.carmen import ReadStats
     from pfslam.datasets.errors import DataFormatError, DatasetNotFound
     from pfslam.datasets.g2o import write_g2o
     from pfslam.datasets.tum import read_tum, write_tum
@@ -202,13 +203,14 @@ def run_refine(args) -> int:
         params = replace(RefineParams(), **parse_assignments(args.set, error=InputError))
     except (ValueError, TypeError) as exc:
         raise InputError(str(exc)) from exc
-    records = open_log(args.log, data=args.data, skip_bad_lines=args.skip_bad_lines)
+    stats = ReadStats()
+    records = open_log(args.log, data=args.data, skip_bad_lines=args.skip_bad_lines, stats=stats)
     try:
         scans = [r for r in records if isinstance(r, LaserScan)]
     except (DataFormatError, ValueError, OSError) as exc:
         raise input_error(args.log, exc) from exc
     if not scans:
-        raise InputError(f"{args.log}: no laser scans found")
+        raise InputError(stats.no_scans_message(args.log))
     ts = np.array([s.timestamp for s in scans])
     if args.init is None:
         P0 = np.stack([s.odom_pose for s in scans])

@@ -206,6 +206,7 @@ class _Animation:
 def run(args) -> int:
     import numpy as np
 
+    from pfslam.datasets.carmen import ReadStats
     from pfslam.datasets.tum import write_tum
     from pfslam.maps import save_map, save_png
     from pfslam.slam.gridslam import GridSLAM, GridSLAMParams, warmup
@@ -223,7 +224,10 @@ def run(args) -> int:
         params = GridSLAMParams().replace(**overrides)
     except (ValueError, TypeError) as exc:
         raise InputError(str(exc)) from exc
-    records = StopAtBadLine(open_log(args.log, data=args.data, skip_bad_lines=args.skip_bad_lines))
+    stats = ReadStats()
+    records = StopAtBadLine(
+        open_log(args.log, data=args.data, skip_bad_lines=args.skip_bad_lines, stats=stats)
+    )
     out = prepare_out(args.out)
 
     jit_s = warmup(params)  # compile / load the kernels outside the timed run
@@ -259,7 +263,7 @@ def run(args) -> int:
     interrupted = result.interrupted
     if result.n_scans == 0:
         records.check(args.log)
-        raise InputError(f"{args.log}: no laser scans found")
+        raise InputError(stats.no_scans_message(args.log))
     if beams[0] == 0:
         raise InputError(f"{args.log}: expected laser readings, found {result.n_scans} scans with no beams")
 
