@@ -30,6 +30,12 @@ import numpy as np
 from numba import njit
 
 TWO_PI = 2.0 * math.pi
+#: Fast-math flags of the kernels: fused multiply-add and reassociation (vectorized sums).  Not
+#: ``fastmath=True``: with it the same input gave results that differed in the last bits between a
+#: run that compiled the kernels and a run that loaded them from numba's cache (measured on the
+#: likelihood-field kernels; ``tests/test_compile_determinism.py``); with these two flags they agree,
+#: at the same speed.
+_FM = {"contract", "reassoc"}
 
 
 @njit(cache=True, inline="always")
@@ -40,7 +46,7 @@ def _wrap(a):
 # ------------------------------------------------------------------------------ likelihood field
 
 
-@njit(cache=True, fastmath=True, inline="always")
+@njit(cache=True, fastmath=_FM, inline="always")
 def _laser_in_grid(particles, i, offset, ox, oy, inv):  # pragma: no cover - compiled
     """Laser of particle ``i`` (robot pose ``particles[i] (+) offset``) in grid units from the origin
     ``(ox, oy)`` (``inv`` cells per metre), with the cosine and sine of its heading."""
@@ -52,7 +58,7 @@ def _laser_in_grid(particles, i, offset, ox, oy, inv):  # pragma: no cover - com
     return (lx - ox) * inv, (ly - oy) * inv, math.cos(lt), math.sin(lt)
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=_FM)
 def field_loglik_kernel(particles, offset, ex, ey, table, res, ox, oy, outside, out):
     """Sum of per-beam log-likelihoods read from a per-cell table at the beam end points.
 
@@ -99,7 +105,7 @@ def field_loglik_kernel(particles, offset, ex, ey, table, res, ox, oy, outside, 
         out[i] = acc
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_FM)
 def field_loglik_skip_kernel(
     particles, offset, ex, ey, table, dist, res, ox, oy, outside, d_skip, threshold, error, out, use
 ):  # pragma: no cover - compiled
@@ -150,7 +156,7 @@ def field_loglik_skip_kernel(
 # ------------------------------------------------------------------------------------ beam model
 
 
-@njit(cache=True, fastmath=True, inline="always")
+@njit(cache=True, fastmath=_FM, inline="always")
 def _beam_p(z, zs, max_range, c_hit, inv_s, p_rand, e_short, lam, normalize):
     """Density of reading ``z < max_range`` given the expected range ``zs`` (Table 6.1); ``>= p_rand``."""
     e = (z - zs) * inv_s
@@ -175,7 +181,7 @@ def _beam_p(z, zs, max_range, c_hit, inv_s, p_rand, e_short, lam, normalize):
     return p
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=_FM)
 def beam_loglik_kernel(expected, ranges, max_range, params, normalize, out, per_beam):
     """Beam-model log-likelihoods ``(N,)`` of one scan given the expected ranges (Table 6.1).
 
