@@ -50,6 +50,7 @@ from pfslam.slam.frontends.base import (
     LandmarkLog,
     LandmarkSLAMResult,
     compose_jacobians,
+    finished_steps,
     trajectory_at_odometry,
 )
 
@@ -738,15 +739,10 @@ class EKFSLAM:
                         progress.update(1)
                     n_new, n_pruned, done = n_new + step_new, n_pruned + step_pruned, s + 1
             except KeyboardInterrupt:  # keep what was done (docs/design.md, section CLI)
-                if done == 0:
-                    raise
                 interrupted = True
             interrupted = interrupted or stop.requested
         if done < S:
-            if done == 0:  # Ctrl-C before the first step was done: nothing to return
-                raise KeyboardInterrupt
-            log = log.slice_steps(done)
-            S = done
+            log, S = finished_steps(log, done), done
             poses, covs, nis, dof = poses[:S], covs[:S], nis[:S], dof[:S]
             assoc = assoc[: log.n_observations]
         if kept is None or kept[0] != done:  # the state is between steps (not caught in one)

@@ -65,7 +65,7 @@ from pfslam.filters.weights import log_normalize
 from pfslam.geometry import wrap_angle
 from pfslam.interrupt import deferred_interrupt
 from pfslam.slam.association import chi2_gate
-from pfslam.slam.frontends.base import LandmarkLog, LandmarkSLAMResult, trajectory_at_odometry
+from pfslam.slam.frontends.base import LandmarkLog, LandmarkSLAMResult, finished_steps, trajectory_at_odometry
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -1084,15 +1084,10 @@ class FastSLAM:
                         progress.update(1)
                     done = s + 1
             except KeyboardInterrupt:  # keep what was done (docs/design.md, section CLI)
-                if done == 0:
-                    raise
                 interrupted = True
             interrupted = interrupted or stop.requested
         if done < S:
-            if done == 0:  # Ctrl-C before the first step was done: nothing to return
-                raise KeyboardInterrupt
-            log = log.slice_steps(done)
-            S = done
+            log, S = finished_steps(log, done), done
             hist, anc, fmean, fcov, ess, res = hist[:S], anc[:S], fmean[:S], fcov[:S], ess[:S], res[:S]
             assoc_hist = assoc_hist[:S]
         if kept is None or kept[0] != done:  # the state is between steps (not caught in one)

@@ -251,6 +251,14 @@ def trajectory_at_odometry(log: LandmarkLog, step_poses: ArrayLike) -> Array:
     return compose(p[log.odom_step], log.odom_rel)
 
 
+def finished_steps(log: LandmarkLog, done: int) -> LandmarkLog:
+    """``log`` cut to the ``done`` steps an interrupted run finished (``KeyboardInterrupt`` again when it
+    finished none: there is nothing to return)."""
+    if done == 0:
+        raise KeyboardInterrupt
+    return log.slice_steps(done)
+
+
 def compose_jacobians(a: ArrayLike, b: ArrayLike) -> tuple[Array, Array]:
     """Jacobians of ``a ⊕ b`` with respect to ``a`` and ``b``.
 
