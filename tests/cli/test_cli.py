@@ -291,3 +291,37 @@ def test_reader_warnings_are_one_line_messages(tmp_path, capsys):
     assert lines[0].startswith("pfslam: warning: ") and "REMISSIONFLASER" in lines[0]
     assert lines[-1].startswith("pfslam: error: no laser scans found") and "3 REMISSIONFLASER lines" in err
     assert len(lines) == 2
+
+
+def _flaser(n, t, x=0.0):
+    ranges = " ".join(["2.0"] * n)
+    pose = f"{x} 0.0 0.0 {x} 0.0 0.0"
+    return f"FLASER {n} {ranges}{' ' if n else ''}{pose} {t} host {t}\n"
+
+
+@pytest.mark.parametrize("command", ["map", "localize"])
+def test_scans_without_beams_are_a_clear_error(tmp_path, capsys, command):
+    """A log whose scans all have 0 beams used to give a 1x1 map (``map``) or a trajectory from
+    nothing (``localize``); like ``slam grid`` it is an error saying so."""
+    from pfslam.maps import OccupancyGrid, save_map
+
+    log = tmp_path / "empty_scans.clf"
+    log.write_text("".join(_flaser(0, 1.0 + k, 0.1 * k) + f"ODOM {0.1 * k} 0 0 0 0 0 {1.5 + k} h 0\n"
+                           for k in range(5)))
+    args = [command, str(log), "--out", str(tmp_path / "o"), "--quiet"]
+    if command == "localize":
+        _, yml = save_map(OccupancyGrid.empty(4.0, 4.0, 0.1, origin=(-2.0, -2.0)), tmp_path / "m")
+        args += ["--map", str(yml)]
+    rc = main(args)
+    err = capsys.readouterr().err
+    assert rc == 2 and "Traceback" not in err, err
+    assert f"pfslam: error: {log}: expected laser readings, found 5 scans with no beams" in err
+    assert not (tmp_path / "o" / "map.yaml").exists() and not (tmp_path / "o" / "trajectory.tum").exists()
+
+
+def test_map_with_some_scans_without_beams_still_works(tmp_path):
+    log = tmp_path / "some.clf"
+    log.write_text(_flaser(0, 1.0) + _flaser(5, 2.0) + _flaser(0, 3.0))
+    assert main(["map", str(log), "--out", str(tmp_path / "o"), "--quiet"]) == 0
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["scans"] == 3

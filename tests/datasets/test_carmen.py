@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import gzip
 import math
+import re
 import tracemalloc
 import warnings
 import zlib
@@ -46,6 +47,12 @@ def robotlaser(ranges, start=-1.0, res=0.01, mr=30.0, lp=(1, 2, 0.3), rp=(0.9, 2
         head += " " + e
     p = " ".join(str(v) for v in (*lp, *rp))
     return f"{head} {p} 0 0 0 0 0 {t} host {t}"
+
+
+def rl_geometry(fov, res, n) -> str:
+    """A ROBOTLASER1 line of n 1 m readings with the given field of view and angular resolution."""
+    r = "1.0 " * n
+    return f"ROBOTLASER1 0 -1.570796 {fov} {res} 50.0 0.01 0 {n} {r}0 {'0 ' * 11}5.0 h 5.0"
 
 
 def write(tmp_path, lines, name="log.clf", gz=False):
@@ -187,6 +194,14 @@ def test_gzip_detected_by_magic_not_suffix(tmp_path):
         ("PARAM onlyname", "PARAM name value", "PARAM onlyname"),
         (robotlaser([1.0, 2.0], mr=0.0), "a positive maximum range", "0.0"),
         ("ROBOTLASER1 0 -1 3 0.01 30 0.01 0 5 1 2", "at least 15 fields", "11 fields"),
+        (rl_geometry("0.03", "0", 3), "a positive angular resolution for ROBOTLASER1 with 3 readings", "0"),
+        (rl_geometry("0.02", "-0.01", 2), "a positive angular resolution", "-0.01"),
+        (rl_geometry("0.02", "nan", 2), "a finite number (angular resolution)", "nan"),
+        (rl_geometry("0.02", "inf", 2), "a finite number (angular resolution)", "inf"),
+        (rl_geometry("0", "-0.01", 1), "a non-negative angular resolution", "-0.01"),
+        (rl_geometry("nan", "0.01", 2), "a finite number (field of view)", "nan"),
+        (rl_geometry("x", "0.01", 2), "a number (field of view)", "x"),
+        (rl_geometry("3.14", "0.01", 3), "a field of view of 2 to 3 x the angular resolution 0.01", "3.14"),
     ],
 )
 def test_malformed_line_raises_with_file_line_expected_found(tmp_path, line, expected, found):
@@ -200,6 +215,51 @@ def test_malformed_line_raises_with_file_line_expected_found(tmp_path, line, exp
     assert expected in e.expected and e.found == found
     assert str(e) == f"{p}:2: expected {e.expected}, found {found!r}"
     assert isinstance(e, ValueError)
+
+
+@pytest.mark.parametrize(
+    ("fov", "res", "n"),
+    [
+        ("3.141593", "0.017453", 180),  # Killian: fov = n * res
+        ("3.141593", "0.017453", 181),  # CARMEN's SICK: fov = (n - 1) * res
+        ("3.142593", "0.017453", 180),  # within the tolerance
+        ("4.712389", "0.004363", 1081),  # a Hokuyo UTM-30LX, resolution rounded to 6 decimals
+        ("0", "0", 1),  # what write_carmen writes for one beam
+        ("0", "0", 0),  # and for none
+        ("0", "0.5", 0),  # no beams: the resolution does not matter
+    ],
+)
+def testrl_geometry_accepted(tmp_path, fov, res, n):
+    p = write(tmp_path, [rl_geometry(fov, res, n)])
+    (scan,) = list(iter_carmen(p))
+    assert scan.n_beams == n
+    if n > 1:
+        assert scan.angles[1] - scan.angles[0] == pytest.approx(float(res))
+
+
+@pytest.mark.parametrize(
+    ("fov", "res", "n", "expected"),
+    [
+        ("3.141593", "0", 180, "a positive angular resolution for ROBOTLASER1 with 180 readings"),
+        ("3.141593", "0.017453", 90, "a field of view of 89 to 90 x the angular resolution 0.017453"),
+        ("3.141593", "0.017453", 200, "a field of view of 199 to 200 x"),
+        ("3.145", "0.017453", 180, "a field of view of 179 to 180 x"),  # beyond the tolerance
+        ("0.5", "0", 1, "a field of view of 0 to 1 x"),
+    ],
+)
+def test_robotlaser_bad_geometry_is_an_error_and_skippable(tmp_path, fov, res, n, expected):
+    good = rl_geometry("3.141593", "0.017453", 180)
+    p = write(tmp_path, [good, rl_geometry(fov, res, n), good.replace("ROBOTLASER1", "ROBOTLASER2")])
+    with pytest.raises(DataFormatError, match="^" + re.escape(f"{p}:2: expected {expected}")) as ei:
+        list(iter_carmen(p))
+    assert ei.value.line == 2 and ei.value.found in (fov, res)
+    stats = ReadStats()
+    assert len(list(iter_carmen(p, skip_bad_lines=True, stats=stats))) == 2
+    assert stats.bad_line_numbers == [2]
+    # ROBOTLASER2 lines are checked alike
+    p2 = write(tmp_path, [rl_geometry(fov, res, n).replace("ROBOTLASER1", "ROBOTLASER2")], "r2.clf")
+    with pytest.raises(DataFormatError, match="ROBOTLASER2"):
+        list(iter_carmen(p2))
 
 
 def test_skip_bad_lines_reads_on_and_counts(tmp_path):

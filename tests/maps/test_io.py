@@ -278,3 +278,84 @@ def test_save_png(tmp_path):
     assert Image.open(save_png(g, tmp_path / "d.png")).size == (30 * 16, 20 * 16)  # default: >= 800 px or x16
     with pytest.raises(ValueError, match="trajectory"):
         save_png(g, tmp_path / "x.png", trajectory=np.zeros((3, 4)))
+
+
+# ------------------------------------------------------------------ block and flow YAML styles
+
+BLOCK = """image: m.pgm
+resolution: 0.05
+origin:   # x, y, yaw
+  - -10.0
+  # a comment between items
+  - -.5
+  - 0.0
+negate: 0
+occupied_thresh: 0.65
+free_thresh: 0.196
+"""
+FLOW = "{image: m.pgm, resolution: 0.05, origin: [-10.0, -0.5, 0], negate: 0, occupied_thresh: 0.65, " \
+    "free_thresh: 0.196, mode: trinary}  # map_server's flow style\n"
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        BLOCK,
+        BLOCK.replace("  - ", "- "),  # block sequence items at the key's indentation (valid YAML)
+        "---\n" + FLOW,
+        '{"image": "m.pgm", \'resolution\': 0.05, origin: [ -10.0, -0.5, 0.0 ], negate: 0, '
+        "occupied_thresh: 0.65, free_thresh: 0.196,}\n",  # quoted keys, a trailing comma
+    ],
+)
+def test_block_sequence_and_flow_mapping(tmp_path, text):
+    write_pgm(tmp_path / "m.pgm", np.array([[0, 254]], np.uint8))
+    (tmp_path / "m.yaml").write_text(text)
+    g = load_map(tmp_path / "m.yaml")
+    assert g.resolution == 0.05 and np.array_equal(g.origin, [-10.0, -0.5])
+    assert g.occupied_mask()[0, 0] and g.free_mask()[0, 1]
+
+
+def test_block_and_flow_maps_read_alike(tmp_path):
+    write_pgm(tmp_path / "m.pgm", np.array([[0, 205, 254]], np.uint8))
+    (tmp_path / "a.yaml").write_text(BLOCK)
+    (tmp_path / "b.yaml").write_text(FLOW)
+    a, b = load_map(tmp_path / "a.yaml"), load_map(tmp_path / "b.yaml")
+    assert np.array_equal(a.log_odds, b.log_odds) and np.array_equal(a.origin, b.origin)
+
+
+@pytest.mark.parametrize(
+    "text, lineno, match",
+    [
+        # the checks of the values still apply, on the key's line (block) or the mapping's line (flow)
+        (BLOCK.replace("  - 0.0\n", ""), 3, r"field 'origin': expected a list \[x, y, yaw\].*\[-10.0, -.5\]"),
+        (BLOCK.replace("  - 0.0", "  - 0.3"), 3, "field 'origin': expected yaw 0"),
+        (BLOCK.replace("  - -.5", "  - a"), 3, r"field 'origin': expected a list \[x, y, yaw\]"),
+        (BLOCK.replace("resolution: 0.05", "resolution:\n  - 0.05"), 2, "'resolution': expected a positive"),
+        (FLOW.replace("0.05", "abc"), 1, "field 'resolution': expected a positive number, found 'abc'"),
+        (FLOW.replace("negate: 0", "negate: 2"), 1, "field 'negate': expected 0 or 1, found '2'"),
+        (FLOW.replace("origin: [-10.0, -0.5, 0], ", ""), 0, "field 'origin': expected this field.*missing"),
+        # what the small reader does not take
+        (BLOCK.replace("  - -.5", "  - a: 1"), 6, "field 'origin': expected a number or a word.*nested"),
+        (BLOCK.replace("  - -.5", "  - - 1"), 6, "nested YAML is not supported"),
+        (BLOCK.replace("  - -.5", "  - [1, 2]"), 6, "nested YAML is not supported"),
+        (BLOCK.replace("  - -.5", "  -"), 6, "list item, found nothing"),
+        (BLOCK.replace("  - -.5", "    - -.5"), 6, "indented alike"),
+        (BLOCK.replace("  - -10.0", "  x: 1"), 4, "indented"),
+        ("image: m.pgm\n- 1\n", 2, "expected 'key: value', found '- 1'"),
+        ("{image: m.pgm,\n resolution: 0.05}\n", 1, "one-line flow mapping"),
+        ("{image: m.pgm, origin: {x: 1}}\n", 1, "nested mapping"),
+        ("{image m.pgm}\n", 1, "expected 'key: value' items"),
+        ("{image:m.pgm}\n", 1, "expected 'key: value' items"),
+        ("{image: m.pgm, image: n.pgm}\n", 1, "field 'image': expected each field once"),
+        ("{image: m.pgm, origin: [1, 2}\n", 1, "unclosed bracket"),
+        ("{image: m.pgm}\nresolution: 0.1\n", 2, "nothing after the flow mapping on line 1"),
+        ("image: m.pgm\n{resolution: 0.1}\n", 2, "must be the whole document"),
+    ],
+)
+def test_block_and_flow_errors(tmp_path, text, lineno, match):
+    write_pgm(tmp_path / "m.pgm", np.array([[0, 254]], np.uint8))
+    y = tmp_path / "m.yaml"
+    y.write_text(text)
+    with pytest.raises(MapFormatError, match=match) as e:
+        load_map(y)
+    assert e.value.line == lineno and str(e.value).startswith(f"{y}:{lineno}:" if lineno else f"{y}:")

@@ -305,6 +305,8 @@ def run(args) -> int:
         raise input_error(args.log, exc) from exc
     if not scans:
         raise InputError(stats.no_scans_message(args.log))
+    if not any(len(s.ranges) for s in scans):
+        raise InputError(f"{args.log}: expected laser readings, found {len(scans)} scans with no beams")
     t_read = time.perf_counter() - t_start
 
     fine, coarse = _models(args, float(scans[0].max_range))

@@ -54,8 +54,18 @@ def run(args) -> int:
     records = StopAtBadLine(open_log(args.log, data=args.data, skip_bad_lines=args.skip_bad_lines))
     bar = progress(desc="mapping", quiet=args.quiet, unit="scan")
     interrupted = False
+    beams = [0]  # readings in the scans read
+
+    def counted():
+        from pfslam.types import LaserScan
+
+        for r in records:
+            if isinstance(r, LaserScan):
+                beams[0] += len(r.ranges)
+            yield r
+
     try:
-        mapper.run(records, progress=bar)
+        mapper.run(counted(), progress=bar)
     except KeyboardInterrupt:
         interrupted = True  # write what we have
     except ValueError as exc:
@@ -66,6 +76,10 @@ def run(args) -> int:
     if mapper.grid is None:
         records.check(args.log)
         raise InputError(f"{args.log}: no scan could be inserted")
+    if beams[0] == 0:
+        records.check(args.log)
+        n = mapper.stats.scans
+        raise InputError(f"{args.log}: expected laser readings, found {n} scans with no beams")
     t_map = time.perf_counter() - t0
     save_map(mapper.grid, out / "map")
     import numpy as np

@@ -59,7 +59,9 @@ name and the logger timestamp are optional (a line may end right after the IPC t
 Bad input (each case is tested in ``tests/datasets/test_carmen.py``)
 --------------------------------------------------------------------
 * **Malformed line** (wrong field count, a field that is not a number, a non-finite pose or timestamp,
-  a negative beam count, a first token that is not a message name, a non-positive maximum range):
+  a negative beam count, a first token that is not a message name, a non-positive maximum range; a
+  ROBOTLASER angular resolution that is not positive for 2 or more beams, or a field of view that is
+  not ``(n - 1)`` to ``n`` times it within :data:`FOV_TOLERANCE`):
   :class:`DataFormatError` naming the file, the 1-based line, what was expected and what was found.
   With ``skip_bad_lines=True`` the line is skipped instead, counted in ``ReadStats.bad_lines`` (its
   number in ``bad_line_numbers``, the first errors in ``errors``) and reading goes on.
@@ -491,6 +493,30 @@ def _max_range(tok: str) -> float:
     return v
 
 
+FOV_TOLERANCE = 1e-3
+"""Slack (rad, plus 1e-6 per beam for the 6-decimal rounding of the resolution) of the ROBOTLASER
+field-of-view check."""
+
+
+def _check_beam_geometry(kind: str, n: int, fov: float, res: float, fov_tok: str, res_tok: str) -> None:
+    """ROBOTLASER: a positive resolution for 2 or more beams, and a field of view that fits the beams:
+    between ``(n - 1) * res`` (CARMEN's and pfslam's writers) and ``n * res`` (e.g. Killian: 180 beams,
+    1 deg, fov pi), give or take :data:`FOV_TOLERANCE`."""
+    if n >= 2 and not res > 0:
+        raise _Bad(f"a positive angular resolution for {kind} with {n} readings", res_tok)
+    if n == 1 and not res >= 0:
+        raise _Bad(f"a non-negative angular resolution for {kind} with 1 reading", res_tok)
+    if n >= 1:
+        lo, hi = (n - 1) * res, n * res
+        tol = FOV_TOLERANCE + 1e-6 * n
+        if not lo - tol <= fov <= hi + tol:
+            raise _Bad(
+                f"a field of view of {n - 1} to {n} x the angular resolution {res_tok} "
+                f"({lo:.6f} to {hi:.6f} rad) for {kind} with {n} readings",
+                fov_tok,
+            )
+
+
 class _AngleCache:
     """Shares one read-only angle array between scans of equal geometry."""
 
@@ -641,6 +667,7 @@ def iter_carmen(
                 if len(toks) < 9:
                     raise _Bad(f"at least 9 fields for {kind}", f"{len(toks)} fields")
                 start = _finite(toks[2], "start angle")
+                fov = _finite(toks[3], "field of view")
                 res = _finite(toks[4], "angular resolution")
                 mr = _max_range(toks[5])
                 n = _count(toks[8], "number of readings")
@@ -648,6 +675,7 @@ def iter_carmen(
                     raise _Bad(
                         f"at least {10 + n} fields for {kind} with {n} readings", f"{len(toks)} fields"
                     )
+                _check_beam_geometry(kind, n, fov, res, toks[3], toks[4])
                 m = _count(toks[9 + n], "number of remissions")
                 i = 10 + n + m
                 _check_len(toks, i + 12, i + 14, f"{kind} with {n} readings and {m} remissions")

@@ -19,8 +19,10 @@ pixels are unknown); ``raw``: the pixel value itself is the occupancy in percent
 are unknown).  The top image row is the largest y.
 
 :func:`save_map` writes trinary maps (occupied 0, free 254, unknown 205) as binary PGM (P5).
-The YAML reader is a small one for this flat format; errors name the file, the line and the field,
-what was expected and what was found (:class:`MapFormatError`).
+The YAML reader is a small one for this flat format (``key: value`` lines, a list as ``[a, b, c]`` or
+as a block sequence of ``- a`` lines, or the whole mapping in flow style ``{key: value, ...}`` on one
+line, as map_server and other tools write them); errors name the file, the line and the field, what was
+expected and what was found (:class:`MapFormatError`).
 """
 
 from __future__ import annotations
@@ -88,12 +90,123 @@ def _unquote(s: str) -> str:
     return s
 
 
-def _parse_yaml(text: str, path: str) -> dict[str, tuple[str, int]]:
-    """``key -> (raw value, line)`` of a flat ``key: value`` YAML document."""
+def _split_flow(s: str, path: str, lineno: int, what: str) -> list[str]:
+    """The comma-separated items of a flow collection's inside ``s`` (quotes and brackets respected)."""
+    items: list[str] = []
+    depth = 0
+    quote = None
+    start = 0
+    for i, ch in enumerate(s):
+        if quote:
+            if ch == quote:
+                quote = None
+        elif ch in "'\"" and s[:i].rstrip()[-1:] in ("", ",", ":", "[", "{"):
+            quote = ch  # a quoted scalar (a quote inside a plain scalar is just a character)
+        elif ch in "[{":
+            depth += 1
+        elif ch in "]}":
+            depth -= 1
+            if depth < 0:
+                raise MapFormatError(path, f"expected {what}, found an unmatched {ch!r}", line=lineno)
+        elif ch == "," and depth == 0:
+            items.append(s[start:i].strip())
+            start = i + 1
+    if quote or depth:
+        raise MapFormatError(path, f"expected {what}, found an unclosed {'quote' if quote else 'bracket'}",
+                             line=lineno)
+    items.append(s[start:].strip())
+    if items and not items[-1] and len(items) > 1:
+        items.pop()  # a trailing comma is allowed
+    return items
+
+
+_FLOW_KEY_RE = re.compile(r"""^(?:"([^"]*)"|'([^']*)'|([A-Za-z_][A-Za-z0-9_\-]*))\s*:(.*)$""", re.S)
+
+
+def _parse_flow_mapping(line: str, lineno: int, path: str) -> dict[str, tuple[str, int]]:
+    """``{key: value, ...}`` on one line (the values scalars or flow sequences ``[...]``)."""
+    what = "a one-line flow mapping '{key: value, ...}'"
+    s = line.strip()
+    if not s.endswith("}"):
+        raise MapFormatError(path, f"expected {what} ending in '}}' on the same line, found {s!r}",
+                             line=lineno)
     out: dict[str, tuple[str, int]] = {}
+    inner = s[1:-1].strip()
+    if not inner:
+        return out
+    for item in _split_flow(inner, path, lineno, what):
+        m = _FLOW_KEY_RE.match(item)
+        # an unquoted key needs a blank (or nothing) after its ':'
+        if not m or (m.group(3) is not None and m.group(4) and m.group(4)[0] not in " \t"):
+            raise MapFormatError(path, f"expected 'key: value' items in {what}, found {item!r}",
+                                 line=lineno)
+        key = next(g for g in m.groups()[:3] if g is not None)
+        value = m.group(4).strip()
+        if value.startswith("{"):
+            raise MapFormatError(path, f"expected a number, a word or a list [...], found the nested "
+                                 f"mapping {value!r} (nested YAML is not supported)", line=lineno, field=key)
+        if key in out:
+            raise MapFormatError(path, "expected each field once, found it again in the same mapping",
+                                 line=lineno, field=key)
+        out[key] = (value, lineno)
+    return out
+
+
+_ITEM_RE = re.compile(r"^([ \t]*)-(?:[ \t]+(.*))?$")
+
+
+def _parse_yaml(text: str, path: str) -> dict[str, tuple[str, int]]:
+    """``key -> (raw value, line)`` of a flat YAML mapping.
+
+    Accepted: ``key: value`` lines (the value a scalar or a flow sequence ``[a, b, c]``), a key with an
+    empty value followed by a block sequence (``- a`` lines, indented or not), which is returned as the
+    flow sequence ``"[a, b, c]"`` on the key's line, and a whole document that is one flow mapping
+    ``{key: value, ...}`` on one line.  Anything else (nested mappings, multi-line flow collections)
+    is a :class:`MapFormatError` naming the line.
+    """
+    out: dict[str, tuple[str, int]] = {}
+    flow_line = 0  # the line of a flow-mapping document
+    seq_key: str | None = None  # the key whose block sequence is being read
+    seq_items: list[str] = []
+    seq_indent: str | None = None
+
+    def end_sequence() -> None:
+        nonlocal seq_key, seq_items, seq_indent
+        if seq_key is not None and seq_items:
+            out[seq_key] = ("[" + ", ".join(seq_items) + "]", out[seq_key][1])
+        seq_key, seq_items, seq_indent = None, [], None
+
     for lineno, raw in enumerate(text.splitlines(), start=1):
         line = _strip_comment(raw.lstrip("\ufeff"))
         if not line.strip() or line.strip() in ("---", "..."):
+            continue
+        if flow_line:
+            raise MapFormatError(path, f"expected nothing after the flow mapping on line {flow_line}, "
+                                 f"found {line.strip()!r}", line=lineno)
+        item = _ITEM_RE.match(line)
+        if item and seq_key is not None:
+            indent, value = item.group(1), (item.group(2) or "").strip()
+            if seq_indent is None:
+                seq_indent = indent
+            elif indent != seq_indent:
+                raise MapFormatError(path, f"expected the items of '{seq_key}' indented alike, found "
+                                     f"{line.strip()!r} indented differently", line=lineno, field=seq_key)
+            nested = value[:1] in ("[", "{") or value == "-" or value.startswith("- ") or _KEY_RE.match(value)
+            if not value:
+                raise MapFormatError(path, "expected a number or a word as a list item, found nothing",
+                                     line=lineno, field=seq_key)
+            if nested:
+                raise MapFormatError(path, f"expected a number or a word as a list item, found "
+                                     f"{value!r} (nested YAML is not supported)", line=lineno, field=seq_key)
+            seq_items.append(value)
+            continue
+        end_sequence()
+        if line.lstrip().startswith("{"):
+            if out:
+                raise MapFormatError(path, f"expected 'key: value' (a flow mapping must be the whole "
+                                     f"document), found {line.strip()!r}", line=lineno)
+            out = _parse_flow_mapping(line, lineno, path)
+            flow_line = lineno
             continue
         if line[0] in " \t":
             raise MapFormatError(path, f"expected 'key: value' at the start of the line, found indented "
@@ -106,6 +219,9 @@ def _parse_yaml(text: str, path: str) -> dict[str, tuple[str, int]]:
             raise MapFormatError(path, f"expected each field once, found it again (first on line "
                                  f"{out[key][1]})", line=lineno, field=key)
         out[key] = (value, lineno)
+        if not value:
+            seq_key = key  # a block sequence may follow
+    end_sequence()
     return out
 
 
