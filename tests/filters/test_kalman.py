@@ -249,6 +249,39 @@ def test_ekf_bearing_and_heading_wrapping():
     assert abs(raw.update(x, 0.01 * np.eye(3), z, lm).innovation[1]) > 6.0
 
 
+def test_gaussian_update_wraps_the_state_heading():
+    """State (x, theta) with theta = pi - 0.01, P = I, H = I, R = I: K = I / 2, so an innovation
+    (0.2, 0.04) moves the mean by (0.1, 0.02) to theta = pi + 0.01, wrapped to -pi + 0.01 (known
+    answer); the non-angle component is not wrapped, and without state_angle_dims nothing is."""
+    x0 = np.array([3.0, np.pi - 0.01])
+    nu = np.array([0.2, 0.04])
+    r = gaussian_update(x0, np.eye(2), nu, np.eye(2), np.eye(2), state_angle_dims=(1,))
+    np.testing.assert_allclose(r.mean, [3.1, -np.pi + 0.01], rtol=0, atol=1e-12)
+    assert -np.pi <= r.mean[1] < np.pi
+    np.testing.assert_allclose(r.K, 0.5 * np.eye(2), atol=1e-15)
+    raw = gaussian_update(x0, np.eye(2), nu, np.eye(2), np.eye(2))
+    np.testing.assert_allclose(raw.mean, [3.1, np.pi + 0.01], rtol=0, atol=1e-12)
+    # The same through the EKF update: heading pi - 0.01, a bearing measurement pulling it past pi.
+    ekf = ExtendedKalmanFilter(
+        f=f_vel,
+        F_jac=F_vel,
+        h=h_rb,
+        H_jac=H_rb,
+        Q=1e-3 * np.eye(3),
+        R=np.diag([0.01, 0.001]),
+        innovation_angle_dims=(1,),
+        state_angle_dims=(2,),
+    )
+    x = np.array([0.0, 0.0, np.pi - 0.01])
+    lm = np.array([-2.0, 0.0])  # straight ahead: predicted bearing 0.01
+    z = np.array([2.0, -0.05])  # robot turned further left than believed -> heading increases
+    e = ekf.update(x, np.diag([1e-4, 1e-4, 0.1]), z, lm)
+    unwrapped = x + e.K @ e.innovation
+    assert unwrapped[2] > np.pi  # the update pushes the heading past pi ...
+    assert -np.pi <= e.mean[2] < np.pi  # ... and the result is wrapped
+    assert e.mean[2] == pytest.approx(unwrapped[2] - 2 * np.pi, abs=1e-12)
+
+
 def test_input_checks():
     with pytest.raises(ValueError, match="not positive definite"):
         gaussian_update([0.0], [[1.0]], [1.0], [[1.0]], [[-2.0]])

@@ -155,6 +155,34 @@ def test_residual_deterministic_part(name):
     assert counts.var(axis=0).max() > 0
 
 
+def test_residual_leftover_draws_are_multinomial():
+    """Residual with a multinomial leftover: Var(#copies of i) = R r_i (1 - r_i) with R = M - sum
+    floor(M W_i) leftover draws and r_i = (M W_i - floor(M W_i)) / R.  Here M = 13, R = 4, so the
+    variances are 0.30 - 0.70.  Relative tolerance 0.15: the sample variance of 4000 repeats has
+    relative SE ~ sqrt((2 + excess kurtosis) / 4000) < 0.03, so 0.15 is > 5 SE.
+    With the leftover drawn systematically (residual_systematic) each count is floor or floor + 1,
+    so Var = f_i (1 - f_i) <= 0.25 (f_i = M W_i - floor): every count variance at most 0.25 + 1e-12,
+    in total (1.13 here) under half the multinomial total (3.27), and each f_i (1 - f_i) to 25 %
+    (Bernoulli(0.9) sample variances are heavy-tailed: relative SE < 0.045 at 4000 repeats; over
+    seeds 0-19 the errors were at most 8 % (residual) and 12 % (residual_systematic))."""
+    M = 13
+    mw = M * W_TEST
+    fl = np.floor(mw)
+    f = mw - fl
+    R = int(M - fl.sum())
+    assert R == 4
+    r = f / R
+    frac = f > 0
+    expected = R * r * (1 - r)
+    multi = _counts(rs.residual, W_TEST, M, R=4000, seed=21).var(axis=0, ddof=1)
+    np.testing.assert_allclose(multi[frac], expected[frac], rtol=0.15)
+    np.testing.assert_array_equal(multi[~frac], 0.0)  # zero weights and integer M W_i never vary
+    syst = _counts(rs.residual_systematic, W_TEST, M, R=4000, seed=21).var(axis=0, ddof=1)
+    assert (syst <= 0.25 + 1e-12).all()
+    np.testing.assert_allclose(syst[frac], (f * (1 - f))[frac], rtol=0.25)
+    assert syst.sum() < 0.5 * expected.sum()
+
+
 def test_residual_no_remainder_is_deterministic():
     W = np.array([0.5, 0.25, 0.25])
     for seed in range(20):

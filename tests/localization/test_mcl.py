@@ -299,6 +299,35 @@ def test_resample_on_ess_only(scenario):
     assert res.state.n_resamples == 5
 
 
+def test_weights_accumulate_without_resampling(scenario):
+    """Without resampling the update multiplies the previous weights: after two hand-made steps
+    st2.logw = normalize(st1.logw + beta * loglik(st2.particles, scan_2)), to 1e-9.  min_ess = 0
+    (no tempering) and no coarse model, so beta is exactly likelihood_power (0.5 here)."""
+    mcl = make(
+        scenario,
+        resample_ess=0.0,
+        resample_interval=0,
+        extra_noise=None,
+        n_particles=200,
+        min_ess=0.0,
+        likelihood_power=0.5,
+    )
+    rng = np.random.default_rng(1)
+    st0 = mcl.init_pose(scenario.true[0], (1e-3, 1e-3, 1e-3), rng)
+    st1, _ = mcl.step(st0, scenario.scans[0], scenario.odom[0], rng)
+    st2, _ = mcl.step(st1, scenario.scans[1], scenario.odom[1], rng)
+    assert st1.n_updates == 1 and st2.n_updates == 2 and st2.n_resamples == 0
+    assert st1.logw.std() > 0.1  # the first update made the weights unequal: history matters
+    ll2 = mcl.loglik(st2.particles, scenario.scans[1])
+    assert np.isfinite(ll2).all()
+    expected = st1.logw + 0.5 * ll2
+    expected -= np.logaddexp.reduce(expected)
+    np.testing.assert_allclose(st2.logw, expected, rtol=0, atol=1e-9)
+    # and the first step from uniform weights is the normalized tempered likelihood
+    ll1 = mcl.loglik(st1.particles, scenario.scans[0])
+    np.testing.assert_allclose(st1.logw, 0.5 * ll1 - np.logaddexp.reduce(0.5 * ll1), rtol=0, atol=1e-9)
+
+
 def test_state_is_data_and_step_does_not_mutate(scenario):
     mcl = make(scenario)
     rng = np.random.default_rng(0)

@@ -185,6 +185,24 @@ def test_fit_needs_the_truncation_corrections():
     assert abs(fit.lambda_short / truth.lambda_short - 1) < 0.1
 
 
+def test_fit_corrects_sigma_hit_for_truncation_at_zero():
+    """Near field: z* ~ U(0, 0.3) m with sigma_hit = 0.3 m, so a large part of each hit Gaussian
+    falls below 0 and is cut off; the plain sum e (z - z*)^2 / sum e underestimates sigma_hit by
+    ~15 %.  40,000 readings; over seeds 0-4 the error of the fit was at most 0.9 %; tolerance 3 %.
+    (lambda_short is not identifiable from short readings in [0, 0.3] and is not checked.)"""
+    truth = dataclasses.replace(TRUTH, sigma_hit=0.3)
+    rng = np.random.default_rng(0)
+    expected = rng.uniform(0.0, 0.3, (400, 100))
+    z = truth.sample(expected, rng)
+    fit = fit_beam_model(z, expected, 10.0)
+    assert abs(fit.sigma_hit / truth.sigma_hit - 1) < 0.03, fit
+    for name in ("z_hit", "z_short", "z_max", "z_rand"):
+        assert abs(getattr(fit, name) - getattr(truth, name)) < 0.02, (name, fit)
+    # the data really are truncated: a crude moment estimate from readings near z* is > 10 % low
+    hit = np.abs(z - expected) < 3 * truth.sigma_hit
+    assert np.sqrt(np.mean((z - expected)[hit] ** 2)) < 0.9 * truth.sigma_hit
+
+
 def test_fit_validation():
     with pytest.raises(ValueError, match="same shape"):
         fit_beam_model(np.ones((3, 4)), np.ones((3, 5)), 10.0)
