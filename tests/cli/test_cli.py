@@ -171,6 +171,12 @@ def test_demo_runs(tmp_path):
     assert s["map_agreement"]["recall"] > 0.6
     for f in ("map.pgm", "map.yaml", "map.png", "demo.png", "groundtruth.tum", "log.clf"):
         assert (out / f).exists(), f
+    # the SLAM figure, to the bar of tests/cli/test_demo.py (5 cm ATE RMSE, at most a fifth of the
+    # odometry's); measured here: 0.68 cm against the odometry's 0.76 m over 857 scans
+    slam = s["slam"]
+    assert slam["scans"] == s["scans"] and slam["ate"]["n"] == s["scans"] and slam["ate"]["unmatched"] == 0
+    ate, odo = slam["ate"]["ate_rmse"], slam["ate_odometry"]["ate_rmse"]
+    assert ate < 0.05 and ate < 0.2 * odo, (ate, odo)
 
 
 def test_same_seed_same_output(tmp_path):
@@ -252,9 +258,13 @@ def test_unknown_dataset_name_says_where_to_download(tmp_path, capsys):
 
 
 def test_version(capsys):
+    import importlib.metadata
+
+    import pfslam
+
     assert main(["--version"]) == 0
-    assert capsys.readouterr().out.strip()
-    np.testing.assert_(True)
+    out = capsys.readouterr().out
+    assert out.strip() == pfslam.__version__ == importlib.metadata.version("pfslam")
 
 
 def test_poses_that_are_a_folder_are_a_clear_error(tmp_path, capsys):
@@ -324,4 +334,9 @@ def test_map_with_some_scans_without_beams_still_works(tmp_path):
     log.write_text(_flaser(0, 1.0) + _flaser(5, 2.0) + _flaser(0, 3.0))
     assert main(["map", str(log), "--out", str(tmp_path / "o"), "--quiet"]) == 0
     summary = json.loads((tmp_path / "o" / "summary.json").read_text())
-    assert summary["scans"] == 3
+    # every scan has a pose (its odometry), so all three count as inserted; the beamless ones add nothing
+    assert summary["scans"] == 3 and summary["inserted"] == 3 and summary["unmatched"] == 0
+    from pfslam.maps import load_map
+
+    # the five 2 m beams of the middle scan end in five occupied cells
+    assert load_map(tmp_path / "o" / "map.yaml").occupied_mask().sum() == 5

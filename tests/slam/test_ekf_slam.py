@@ -140,8 +140,11 @@ def world():
 
 def test_known_association_maps_and_tracks(world):
     r = EKFSLAM().run(world)
-    # all 25 landmarks seen; every estimate within 0.3 m of its true position (noise 0.1 m, 1 deg)
-    assert set(r.landmark_ids.tolist()) <= set(world.gt_landmark_ids.tolist())
+    # every landmark observed is mapped, once (24 of the world's 25: landmark 10 is never in view);
+    # every estimate within 0.3 m of its true position (noise 0.1 m, 1 deg)
+    assert sorted(r.landmark_ids.tolist()) == sorted(set(world.ids.tolist()))
+    seen = set(world.ids.tolist())
+    assert len(seen) == 24 and seen < set(world.gt_landmark_ids.tolist())
     err = np.hypot(*(r.landmarks - world.gt_landmarks[r.landmark_ids]).T)
     assert err.max() < 0.3
     pos = np.hypot(*(r.poses[:, :2] - world.gt_poses[:, :2]).T)
@@ -172,19 +175,33 @@ def test_unknown_association_matches_known_on_clean_world(world, association):
     assert eu < 1.25 * ek + 0.02
 
 
+def _monte_carlo_nees(q_scale: float = 1.0, runs: int = 12):
+    """NEES consistency of 12 seeded runs of 120 steps; the filter is told the motion noise
+    ``q_scale`` times the one the data were drawn with."""
+    from dataclasses import replace
+
+    vals = []
+    for seed in range(runs):
+        log = synthetic_log(100 + seed, n_steps=120, n_landmarks=20)
+        r = EKFSLAM().run(replace(log, motion_cov=q_scale * log.motion_cov) if q_scale != 1.0 else log)
+        vals.append(nees(r.poses[1:], log.gt_poses[1:], r.pose_covs[1:], angle_dims=(2,)))
+    return consistency(np.array(vals), 3)
+
+
 def test_nees_consistency_reduced_monte_carlo():
     # 12 seeded runs of 120 steps whose noise is exactly the filter's model.  A consistent filter
     # keeps the run-average NEES inside the two-sided 95 % chi2(3) bounds at about 95 % of the
     # steps; EKF SLAM's linearization makes it slightly optimistic over long runs, so >= 80 % is
-    # required (measured: 90 %).
-    vals = []
-    for seed in range(12):
-        log = synthetic_log(100 + seed, n_steps=120, n_landmarks=20)
-        r = EKFSLAM().run(log)
-        vals.append(nees(r.poses[1:], log.gt_poses[1:], r.pose_covs[1:], angle_dims=(2,)))
-    c = consistency(np.array(vals), 3)
+    # required (measured: 85 %, mean NEES 3.83).
+    c = _monte_carlo_nees()
     assert c.fraction_inside >= 0.8
     assert 1.5 < c.summary()["mean"] < 4.5
+    # control: told a quarter of the motion noise the filter is overconfident and the same check fails
+    # (measured: 2.5 % inside, mean 7.8).  Halving it fails too (35 %, mean 5.0); too much noise does
+    # not: with 2x or 4x the pose NEES stays inside (96 % / 100 %, means 3.3 / 3.1), since the
+    # landmark updates, not the motion model, set the pose covariance here.
+    over = _monte_carlo_nees(0.25)
+    assert over.fraction_inside < 0.5 and over.summary()["mean"] > 4.5
 
 
 def _spurious(landmarks, truth, far=1.0):

@@ -108,14 +108,36 @@ def test_same_seed_same_run_bit_for_bit(office_run):
 
 
 def test_odometry_proposal(office_run):
-    """The plain motion-model proposal runs and weights by the likelihood (no matching)."""
-    scans = office_run.scans[:80]
-    slam = GridSLAM(GridSLAMParams(particles=8, proposal="odometry"))
-    res = slam.run(scans, np.random.default_rng(1))
-    assert res.n_scans == 80 and np.all(np.isfinite(res.poses))
+    """The plain motion-model proposal runs and weights by the likelihood (no matching): from identical
+    particles one update gives them different log-weights, the weights keep the ESS low (so it
+    resamples), and the weighted filter tracks the lap far better than the odometry does."""
+    p = GridSLAMParams(particles=8, proposal="odometry")
+    # identical particles, no resampling: after the first update only the likelihood separates them
+    slam0 = GridSLAM(p.replace(resampleThreshold=0.0))
+    rng = np.random.default_rng(1)
+    scans = iter(office_run.scans)
+    assert slam0.step(next(scans), rng)
+    np.testing.assert_allclose(slam0.log_weights, -math.log(8))
+    while not slam0.step(next(scans), rng):
+        pass
+    lw = slam0.log_weights
+    assert np.all(np.isfinite(lw)) and np.ptp(lw) > 1.0  # measured: a spread of 52.5 nats
+
+    slam = GridSLAM(p)
+    res = slam.run(office_run.scans, np.random.default_rng(1))
+    assert res.n_scans == len(office_run.scans) and np.all(np.isfinite(res.poses))
     assert res.failed_matches == 0
     assert np.all(slam.last_info[:, 1] == 0)  # no matcher iterations
     assert abs(np.exp(slam.log_weights).sum() - 1) < 1e-9
+    # unweighted, the ESS would stay at 8 and nothing would be resampled (measured: ESS at most 2.1)
+    assert np.all(res.ess < 0.75 * 8) and res.n_resamplings > 0
+    # the full lap (396 scans): ATE RMSE 0.150 m against 0.903 m for the raw odometry (seeds 0-5:
+    # 0.11-0.60 m); without the weights the particles random-walk away (3.8-10.6 m measured)
+    a = ate(res.timestamps, res.poses, office_run.timestamps, office_run.true_poses).summary()["ate_rmse"]
+    o = ate(office_run.timestamps, office_run.odom_poses, office_run.timestamps,
+            office_run.true_poses).summary()["ate_rmse"]  # fmt: skip
+    assert o > 0.5
+    assert a < 0.75 * o, (a, o)
 
 
 def test_interrupt_returns_what_it_has(office_run):

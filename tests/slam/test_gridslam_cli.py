@@ -9,6 +9,7 @@ import pytest
 
 from pfslam.cli.main import main
 from pfslam.datasets import read_tum
+from pfslam.eval import ate
 from pfslam.sim import make_office, simulate, write_log
 
 
@@ -40,18 +41,38 @@ def test_slam_grid_writes_everything(sim_log, tmp_path):
     for k in ("scan_matching", "map_update", "resampling", "other", "total"):
         assert k in s["timings_s"]
     assert s["peak_memory_mb"] > 0 and s["data_duration_s"] > 0 and s["wall_s"] > 0
-    assert s["map"]["shared_tiles"] >= 0 and s["resamplings"] >= 0
+    assert s["map"]["shared_tiles"] > 0  # the first scan's tiles at least (measured: 9)
+    _check_resamplings(s)
+    # the poses: ATE RMSE against the simulated truth over these 70 scans measured 2.1 cm (seeds 0-3:
+    # 1.2-2.1 cm), the odometry's 7.3 cm
+    err = ate(t, poses, run.timestamps[:70], run.true_poses[:70]).summary()["ate_rmse"]
+    odo = ate(run.timestamps[:70], run.odom_poses[:70], run.timestamps[:70], run.true_poses[:70]).summary()
+    assert err < 0.04 < odo["ate_rmse"], (err, odo["ate_rmse"])
     yaml = (out / "map.yaml").read_text()
     assert "resolution: 0.05" in yaml and "mode: trinary" in yaml
 
 
+def _check_resamplings(s):
+    """GridSLAM resamples exactly at the updates whose ESS fell below ``resampleThreshold * particles``."""
+    p = s["parameters"]
+    assert s["resamplings"] == sum(e < p["resampleThreshold"] * p["particles"] for e in s["ess"])
+
+
 def test_slam_grid_odometry_proposal(sim_log, tmp_path):
-    log, _ = sim_log
+    log, run = sim_log
     rc = main(["slam", "grid", str(log), "--out", str(tmp_path / "o"), "--particles", "3",
                "--max-scans", "30", "--proposal", "odometry", "--quiet"])  # fmt: skip
     assert rc == 0
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
-    assert s["parameters"]["proposal"] == "odometry"
+    assert s["parameters"]["proposal"] == "odometry" and s["scans"] == 30
+    _check_resamplings(s)
+    assert s["resamplings"] > 0  # three particles from the motion model: the weights soon degenerate
+    t, poses = read_tum(tmp_path / "o" / "trajectory.tum")
+    np.testing.assert_allclose(t, run.timestamps[:30], atol=1e-6)
+    # ATE RMSE over these 30 scans measured 8.1 cm: three motion-model particles do not beat the
+    # odometry (3.5 cm) this early, so the bound only keeps the trajectory on the truth
+    err = ate(t, poses, run.timestamps[:30], run.true_poses[:30]).summary()["ate_rmse"]
+    assert err < 0.2, err
 
 
 def test_slam_grid_bad_input(tmp_path, capsys):
@@ -72,8 +93,6 @@ def test_slam_grid_bad_input(tmp_path, capsys):
 def test_slam_grid_graph_backend(sim_log, tmp_path):
     """``--backend graph`` writes the back end's trajectory beside the filter's, a pose for every scan at
     the same timestamps, and it stays on the simulated truth (ATE below 10 cm; the filter's is ~2 cm)."""
-    from pfslam.eval import ate
-
     log, run = sim_log
     out = tmp_path / "g"
     rc = main(["slam", "grid", str(log), "--out", str(out), "--particles", "4", "--max-scans", "120",
