@@ -217,8 +217,9 @@ def test_numerical_jacobian_matches_analytic():
         numerical_jacobian(h_rb, np.zeros((3, 1)), lm)
 
 
-def test_ekf_bearing_and_heading_wrapping():
-    ekf = ExtendedKalmanFilter(
+def _wrapping_ekf() -> ExtendedKalmanFilter:
+    """Velocity motion and range-bearing measurement, with the heading and the bearing wrapped."""
+    return ExtendedKalmanFilter(
         f=f_vel,
         F_jac=F_vel,
         h=h_rb,
@@ -228,6 +229,10 @@ def test_ekf_bearing_and_heading_wrapping():
         innovation_angle_dims=(1,),
         state_angle_dims=(2,),
     )
+
+
+def test_ekf_bearing_and_heading_wrapping():
+    ekf = _wrapping_ekf()
     # Heading pi - 0.01 turned by +0.02 rad wraps to -pi + 0.01.
     m, _ = ekf.predict(np.array([0.0, 0.0, np.pi - 0.01]), 0.01 * np.eye(3), (1.0, 0.2))
     assert m[2] == pytest.approx(-np.pi + 0.01, abs=1e-12)
@@ -262,16 +267,7 @@ def test_gaussian_update_wraps_the_state_heading():
     raw = gaussian_update(x0, np.eye(2), nu, np.eye(2), np.eye(2))
     np.testing.assert_allclose(raw.mean, [3.1, np.pi + 0.01], rtol=0, atol=1e-12)
     # The same through the EKF update: heading pi - 0.01, a bearing measurement pulling it past pi.
-    ekf = ExtendedKalmanFilter(
-        f=f_vel,
-        F_jac=F_vel,
-        h=h_rb,
-        H_jac=H_rb,
-        Q=1e-3 * np.eye(3),
-        R=np.diag([0.01, 0.001]),
-        innovation_angle_dims=(1,),
-        state_angle_dims=(2,),
-    )
+    ekf = _wrapping_ekf()
     x = np.array([0.0, 0.0, np.pi - 0.01])
     lm = np.array([-2.0, 0.0])  # straight ahead: predicted bearing 0.01
     z = np.array([2.0, -0.05])  # robot turned further left than believed -> heading increases
