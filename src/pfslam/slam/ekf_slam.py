@@ -699,9 +699,11 @@ class EKFSLAM:
         -----
         In the main thread a Ctrl-C is deferred to the end of the step (callback included) being
         run (:func:`pfslam.interrupt.deferred_interrupt`).  A ``KeyboardInterrupt`` raised as an
-        exception during step ``s`` (by ``callback``, or a second Ctrl-C) drops that step: the state
-        is changed in place, so the part of it the result needs (the landmarks) is kept from before
-        each step.
+        exception during step ``s`` (by ``callback``, or outside the main thread) drops that step: the
+        state is changed in place, so the part of it the result needs is kept from before each step
+        -- only when such an exception can happen, i.e. with a ``callback`` or without the deferral.
+        A second Ctrl-C inside a step (the deferral's escape hatch) otherwise propagates: there is
+        no consistent result to return then.
         """
         t0 = time.perf_counter()
         S = log.n_steps
@@ -715,14 +717,17 @@ class EKFSLAM:
         n_pruned = 0
         interrupted = False
         done = 0  # steps completed (callback and progress included)
-        kept = None  # (steps, _landmarks_of the state after them), taken before each step
+        kept = None  # (steps, _landmarks_of the state after them), taken before each step if snap
         with deferred_interrupt() as stop:
+            # a KeyboardInterrupt can land inside a step only from the callback or without the deferral
+            snap = callback is not None or not stop.active
             try:
                 for s in range(S):
                     if stop.requested:
                         break
                     if s > 0:
-                        kept = (s, _landmarks_of(state))
+                        if snap:
+                            kept = (s, _landmarks_of(state))
                         self.predict(state, log.motion[s], log.motion_cov[s])
                     z, R, ids = log.observations(s)
                     info = self.update(state, z, R, ids, max_range=log.max_range, fov=log.fov)
@@ -739,6 +744,8 @@ class EKFSLAM:
                         progress.update(1)
                     n_new, n_pruned, done = n_new + step_new, n_pruned + step_pruned, s + 1
             except KeyboardInterrupt:  # keep what was done (docs/design.md, section CLI)
+                if not snap:
+                    raise  # a second Ctrl-C inside a step: the state is half-updated
                 interrupted = True
             interrupted = interrupted or stop.requested
         if done < S:

@@ -1037,8 +1037,11 @@ class FastSLAM:
         -----
         In the main thread a Ctrl-C is deferred to the end of the step (callback included) being
         run (:func:`pfslam.interrupt.deferred_interrupt`).  A ``KeyboardInterrupt`` raised as an
-        exception during step ``s`` (by ``callback``, or a second Ctrl-C) drops that step: the state
-        is changed in place, so the part of it the result needs is kept from before each step.
+        exception during step ``s`` (by ``callback``, or outside the main thread) drops that step: the
+        state is changed in place, so the part of it the result needs is kept from before each step
+        -- only when such an exception can happen, i.e. with a ``callback`` or without the deferral.
+        A second Ctrl-C inside a step (the deferral's escape hatch) otherwise propagates: there is
+        no consistent result to return then.
         """
         gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
         t0 = time.perf_counter()
@@ -1056,13 +1059,15 @@ class FastSLAM:
         zero_cov = np.zeros((3, 3))
         interrupted = False
         done = 0  # steps completed (callback and progress included)
-        kept = None  # (steps, _best_map of the state after them), taken before each step
+        kept = None  # (steps, _best_map of the state after them), taken before each step if snap
         with deferred_interrupt() as stop:
+            # a KeyboardInterrupt can land inside a step only from the callback or without the deferral
+            snap = callback is not None or not stop.active
             try:
                 for s in range(S):
                     if stop.requested:
                         break
-                    if s > 0:
+                    if s > 0 and snap:
                         kept = (s, _best_map(state))
                     z, R, ids = log.observations(s)
                     mot = log.motion[s] if s > 0 else zero
@@ -1084,6 +1089,8 @@ class FastSLAM:
                         progress.update(1)
                     done = s + 1
             except KeyboardInterrupt:  # keep what was done (docs/design.md, section CLI)
+                if not snap:
+                    raise  # a second Ctrl-C inside a step: the state is half-updated
                 interrupted = True
             interrupted = interrupted or stop.requested
         if done < S:
