@@ -619,8 +619,10 @@ def iter_carmen(
     warned_time = False
     warned_no_pose = False
     # lasers whose scans come with poses (ROBOTLASER1/FLASER, ROBOTLASER2/RLASER): their RAWLASER
-    # lines are the same scans again and are skipped; decided from the head of the file, then updated
-    with_pose = {_SIDE[k] for k in _head_kinds(path) if k in _SIDE and not k.startswith("RAW")}
+    # lines are the same scans again and are skipped; decided from the head of the file (looked at
+    # when the first RAWLASER line comes: most logs have none), then updated as such lines are read
+    with_pose: set[str] = set()
+    head_looked = False
     raw_read = {"front": 0, "rear": 0}
     duplicates: dict[str, int] = {}
     unused: dict[str, tuple[int, int]] = {}  # type -> (count, first line) in this file
@@ -702,6 +704,9 @@ def iter_carmen(
                 ranges = _ranges(toks, 9, n)
                 t = _finite(toks[i], "IPC timestamp")
                 side = _SIDE.get(kind)
+                if not head_looked:
+                    head_looked = True
+                    with_pose |= _sides_with_pose(path)
                 if side in with_pose:
                     duplicates[kind] = duplicates.get(kind, 0) + 1
                     stats.duplicate_scans[kind] = stats.duplicate_scans.get(kind, 0) + 1
@@ -847,18 +852,20 @@ def iter_carmen(
         )
 
 
-def _head_kinds(path: Path) -> set[str]:
-    """The message names in the first :data:`_HEAD_LINES` lines (damage in the file ends the look)."""
-    kinds: set[str] = set()
+def _sides_with_pose(path: Path) -> set[str]:
+    """The lasers (``"front"``, ``"rear"``) whose scans come with poses (ROBOTLASER1/FLASER,
+    ROBOTLASER2/RLASER) in the first :data:`_HEAD_LINES` lines (damage in the file ends the look)."""
+    sides: set[str] = set()
     try:
         for lineno, text in iter_lines(path):
             if lineno > _HEAD_LINES:
                 break
             kind = text.split(None, 1)[0] if text.strip() else ""
-            kinds.add(kind)
+            if kind in _SIDE and not kind.startswith("RAW"):
+                sides.add(_SIDE[kind])
     except DataFormatError:
         pass
-    return kinds
+    return sides
 
 
 def read_carmen(path: str | Path, **kw) -> CarmenLog:
