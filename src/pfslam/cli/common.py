@@ -91,19 +91,22 @@ class StopAtBadLine:
 
     A long run on a log whose last line was cut off keeps (and writes) what it computed before that
     line; :meth:`check` then raises the reader's error as an ``InputError`` saying that the outputs
-    hold the records read before it.  The error is kept in :attr:`error` (None while none)."""
+    hold the records read before it.  The error is kept in :attr:`error` (None while none);
+    :attr:`beams` counts the readings of the scans passed on (see :func:`require_beams`)."""
 
     def __init__(self, records) -> None:
         self.records = records
         self.error: BaseException | None = None
-        self.count = 0
+        self.beams = 0
 
     def __iter__(self):
         from pfslam.datasets.errors import DataFormatError
+        from pfslam.types import LaserScan
 
         try:
             for r in self.records:
-                self.count += 1
+                if isinstance(r, LaserScan):
+                    self.beams += len(r.ranges)
                 yield r
         except DataFormatError as exc:
             self.error = exc
@@ -115,6 +118,14 @@ class StopAtBadLine:
         err = input_error(name, self.error)
         tail = f"; the outputs hold {written}" if written else ""
         raise type(err)(f"{err}{tail} (--skip-bad-lines reads on past malformed lines)") from self.error
+
+
+def require_beams(name: Any, n_scans: int, n_beams: int) -> None:
+    """``InputError`` when the ``n_scans`` scans read hold no reading at all (``n_beams == 0``)."""
+    from .main import InputError
+
+    if n_beams == 0:
+        raise InputError(f"{name}: expected laser readings, found {n_scans} scans with no beams")
 
 
 def prepare_out(path: Path) -> Path:

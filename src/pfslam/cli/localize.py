@@ -18,7 +18,7 @@ import sys
 import time
 from pathlib import Path
 
-from .common import add_common, input_error, prepare_out, progress, write_summary
+from .common import add_common, input_error, prepare_out, progress, require_beams, write_summary
 from .main import InputError
 
 #: Particles drawn per picture / animation frame at most.
@@ -305,8 +305,7 @@ def run(args) -> int:
         raise input_error(args.log, exc) from exc
     if not scans:
         raise InputError(stats.no_scans_message(args.log))
-    if not any(len(s.ranges) for s in scans):
-        raise InputError(f"{args.log}: expected laser readings, found {len(scans)} scans with no beams")
+    require_beams(args.log, len(scans), sum(len(s.ranges) for s in scans))
     t_read = time.perf_counter() - t_start
 
     fine, coarse = _models(args, float(scans[0].max_range))

@@ -5,7 +5,16 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from .common import StopAtBadLine, add_common, input_error, open_log, prepare_out, progress, write_summary
+from .common import (
+    StopAtBadLine,
+    add_common,
+    input_error,
+    open_log,
+    prepare_out,
+    progress,
+    require_beams,
+    write_summary,
+)
 from .main import InputError
 
 
@@ -54,18 +63,8 @@ def run(args) -> int:
     records = StopAtBadLine(open_log(args.log, data=args.data, skip_bad_lines=args.skip_bad_lines))
     bar = progress(desc="mapping", quiet=args.quiet, unit="scan")
     interrupted = False
-    beams = [0]  # readings in the scans read
-
-    def counted():
-        from pfslam.types import LaserScan
-
-        for r in records:
-            if isinstance(r, LaserScan):
-                beams[0] += len(r.ranges)
-            yield r
-
     try:
-        mapper.run(counted(), progress=bar)
+        mapper.run(records, progress=bar)
     except KeyboardInterrupt:
         interrupted = True  # write what we have
     except ValueError as exc:
@@ -76,10 +75,9 @@ def run(args) -> int:
     if mapper.grid is None:
         records.check(args.log)
         raise InputError(f"{args.log}: no scan could be inserted")
-    if beams[0] == 0:
+    if records.beams == 0:
         records.check(args.log)
-        n = mapper.stats.scans
-        raise InputError(f"{args.log}: expected laser readings, found {n} scans with no beams")
+        require_beams(args.log, mapper.stats.scans, records.beams)
     t_map = time.perf_counter() - t0
     save_map(mapper.grid, out / "map")
     import numpy as np

@@ -41,6 +41,7 @@ from .common import (
     parse_assignments,
     prepare_out,
     progress,
+    require_beams,
     write_summary,
 )
 from .main import InputError
@@ -244,14 +245,12 @@ def run(args) -> int:
             anim(s, updated)
 
     kept: list[LaserScan] = []
-    beams = [0]
 
     def scans_only():
         for r in records:
             if isinstance(r, LaserScan):
                 if args.backend == "graph":
                     kept.append(r)
-                beams[0] += len(r.ranges)
                 yield r
 
     t0 = time.perf_counter()
@@ -264,8 +263,7 @@ def run(args) -> int:
     if result.n_scans == 0:
         records.check(args.log)
         raise InputError(stats.no_scans_message(args.log))
-    if beams[0] == 0:
-        raise InputError(f"{args.log}: expected laser readings, found {result.n_scans} scans with no beams")
+    require_beams(args.log, result.n_scans, records.beams)
 
     write_tum(out / "trajectory.tum", result.timestamps, result.poses)
     backend: dict[str, Any] | None = None
