@@ -1035,13 +1035,7 @@ class FastSLAM:
 
         Notes
         -----
-        In the main thread a Ctrl-C is deferred to the end of the step (callback included) being
-        run (:func:`pfslam.interrupt.deferred_interrupt`).  A ``KeyboardInterrupt`` raised as an
-        exception during step ``s`` (by ``callback``, or outside the main thread) drops that step: the
-        state is changed in place, so the part of it the result needs is kept from before each step
-        -- only when such an exception can happen, i.e. with a ``callback`` or without the deferral.
-        A second Ctrl-C inside a step (the deferral's escape hatch) otherwise propagates: there is
-        no consistent result to return then.
+        Interrupts as in :func:`pfslam.slam.frontends.base.finished_steps`.
         """
         gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
         t0 = time.perf_counter()

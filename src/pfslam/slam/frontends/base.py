@@ -253,7 +253,17 @@ def trajectory_at_odometry(log: LandmarkLog, step_poses: ArrayLike) -> Array:
 
 def finished_steps(log: LandmarkLog, done: int) -> LandmarkLog:
     """``log`` cut to the ``done`` steps an interrupted run finished (``KeyboardInterrupt`` again when it
-    finished none: there is nothing to return)."""
+    finished none: there is nothing to return).
+
+    How the landmark filters' ``run`` loops (EKF SLAM, FastSLAM) treat interrupts: in the main thread a
+    Ctrl-C is deferred to the end of the step (callback included) being run
+    (:func:`pfslam.interrupt.deferred_interrupt`).  A ``KeyboardInterrupt`` raised as an exception
+    during step ``s`` (by ``callback``, or outside the main thread) drops that step: the state is
+    changed in place, so the part of it the result needs is kept from before each step -- only when
+    such an exception can happen, i.e. with a ``callback`` or without the deferral.  A second Ctrl-C
+    inside a step (the deferral's escape hatch) otherwise propagates: there is no consistent result
+    to return then.
+    """
     if done == 0:
         raise KeyboardInterrupt
     return log.slice_steps(done)
