@@ -11,8 +11,8 @@
 
 Targets (the issue's): >= 3000 particle-updates/s on Intel on one core; ATE <= 0.05 m in simulation.
 ``intel_poses_sha1`` fingerprints the seeded trajectory (odometry-chained between updates): speed work
-must leave it unchanged (``02162f236c32`` on the project machine since the 13 Dec speed pass, which kept
-every result bit for bit).
+must leave it unchanged (``550208ad364b`` on the project machine with the defaults of 14 Dec,
+``occ_thresh`` 0.1 and ``searchAngle`` 0.4; ``02162f236c32`` with the earlier 0.25 and 0.25).
 Peak memory on Freiburg campus is measured by ``benchmarks/gridslam_experiments.py --dataset
 semi/fr-campus`` (a 4-minute run, not part of this benchmark).
 

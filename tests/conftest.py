@@ -1,4 +1,4 @@
-"""Shared fixtures.
+"""Shared fixtures, and the hypothesis profile (derandomized: the same examples on every run).
 
 Dataset tests: :func:`dataset_path` returns the path of a file under the data root; when the
 file is missing the test is skipped, except under ``CI=true``, where it fails (CI has the data).
@@ -11,8 +11,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import settings
 
 REPO = Path(__file__).resolve().parents[1]
+
+# Property tests draw the same examples on every run (CI included): a failure found once is found again,
+# and a green run stays green.  Tests may still raise max_examples with their own @settings.
+settings.register_profile("pfslam", derandomize=True, database=None)
+settings.load_profile("pfslam")
 
 
 def _data_root() -> Path:

@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy import stats
 
@@ -136,13 +136,15 @@ increment_st = st.one_of(
 
 @settings(max_examples=200, deadline=None)
 @given(pose_st, increment_st)
+@example(np.array([0.0, 0.0, 0.015625]), np.array([0.0, 0.001, 0.0]))  # |inc| = trans_eps after round-off
 def test_decompose_compose_roundtrip(prev, inc):
     cur = compose(prev, inc)
     d = decompose(prev, cur)
     assert -np.pi / 2 <= d[0] <= np.pi / 2
     back = compose_increment(prev, d)
-    # exact, except that a lateral offset below trans_eps is dropped
-    tol = 1e-9 if np.hypot(inc[0], inc[1]) >= 1e-3 else 1e-3
+    # exact, except that a lateral offset below trans_eps is dropped; decompose sees the translation
+    # after compose and between, a few ulps from |inc| (0.001 can arrive as 0.0009999999999999998)
+    tol = 1e-9 if np.hypot(inc[0], inc[1]) >= 1e-3 * (1 + 1e-9) else 1e-3
     assert np.hypot(*(back[:2] - cur[:2])) <= tol
     assert abs(angle_diff(back[2], cur[2])) < 1e-9
 

@@ -111,7 +111,10 @@ class GridSLAMParams:
         Steps of the wide search (m, rad): rotations ``astep / 2`` apart within ``searchAngle``, the guide
         particle's translations ``2 lstep`` apart (0.05, 0.05).
     searchAngle : float
-        Half-width of the rotation search, radians (0.25).  Every update first matches the particle of
+        Half-width of the rotation search, radians (0.4, 23 degrees: the raw odometry of the semi-real
+        logs is off by more than 0.25 rad within one update at 2-4 updates of ACES, Freiburg 079 and
+        Freiburg campus, where a narrower search cannot reach the right pose; see BENCHMARKS.md, grid
+        SLAM, session 9).  Every update first matches the particle of
         largest weight (the *guide*) with a wide search: rotations within ``searchAngle`` times
         translations ``{-2 lstep, 0, 2 lstep}^2``, Levenberg-Marquardt from the 3 best.  What it finds,
         ``delta = prediction^-1 (+) match``, is the error of the odometry increment, the same for all
@@ -144,7 +147,9 @@ class GridSLAMParams:
     outlier : float
         Weight ``alpha`` of unexplained readings in the beam likelihood (0.05).
     occ_thresh : float
-        A cell is occupied when ``hits >= occ_thresh * visits`` (0.25).
+        A cell is occupied when ``hits >= occ_thresh * visits`` (0.1, GMapping's ``fullnessThreshold``;
+        with 0.25 the relation error of Killian, ACES and Freiburg 079 was about twice as large, see
+        BENCHMARKS.md, grid SLAM, session 9).
     proposal : {"improved", "odometry"}
         Proposal distribution.
     proposal_rule : {"cubature", "hermite"}
@@ -192,7 +197,7 @@ class GridSLAMParams:
     kernelSize: int = 4
     lstep: float = 0.05
     astep: float = 0.05
-    searchAngle: float = 0.25
+    searchAngle: float = 0.4
     iterations: int = 4
     levels: int = 2
     lsigma: float = 0.075
@@ -203,7 +208,7 @@ class GridSLAMParams:
     maxUrange: float = 30.0
     minimumScore: float = 0.1
     outlier: float = 0.05
-    occ_thresh: float = 0.25
+    occ_thresh: float = 0.1
     proposal: str = "improved"
     proposal_rule: str = "cubature"
     normals: bool = False
