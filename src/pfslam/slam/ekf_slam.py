@@ -43,7 +43,6 @@ from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from pfslam.geometry import compose, wrap_angle
-from pfslam.interrupt import deferred_interrupt
 from pfslam.models import RangeBearingModel
 from pfslam.slam.association import chi2_gate, jcbb, mahalanobis_sq, nearest_neighbor
 from pfslam.slam.frontends.base import (
@@ -51,6 +50,7 @@ from pfslam.slam.frontends.base import (
     LandmarkSLAMResult,
     compose_jacobians,
     finished_steps,
+    run_steps,
     trajectory_at_odometry,
 )
 
@@ -707,48 +707,36 @@ class EKFSLAM:
         assoc = np.full(log.n_observations, -1, dtype=np.int64)
         nis = np.full(S, np.nan)
         dof = np.zeros(S, dtype=np.int64)
-        n_new = 0
-        n_pruned = 0
-        interrupted = False
-        done = 0  # steps completed (callback and progress included)
-        kept = None  # (steps, _landmarks_of the state after them), taken before each step if snap
-        with deferred_interrupt() as stop:
-            # a KeyboardInterrupt can land inside a step only from the callback or without the deferral
-            snap = callback is not None or not stop.active
-            try:
-                for s in range(S):
-                    if stop.requested:
-                        break
-                    if s > 0:
-                        if snap:
-                            kept = (s, _landmarks_of(state))
-                        self.predict(state, log.motion[s], log.motion_cov[s])
-                    z, R, ids = log.observations(s)
-                    info = self.update(state, z, R, ids, max_range=log.max_range, fov=log.fov)
-                    a = int(log.obs_offsets[s])
-                    assoc[a : a + z.shape[0]] = info.associations
-                    nis[s] = info.nis
-                    dof[s] = info.dof
-                    poses[s] = state.mean[:3]
-                    covs[s] = state.cov[:3, :3]
-                    step_new, step_pruned = int(info.new.sum()), int(info.pruned)
-                    if callback is not None:
-                        callback(s, state, info)
-                    if progress is not None:
-                        progress.update(1)
-                    n_new, n_pruned, done = n_new + step_new, n_pruned + step_pruned, s + 1
-            except KeyboardInterrupt:  # keep what was done (docs/design.md, section CLI)
-                if not snap:
-                    raise  # a second Ctrl-C inside a step: the state is half-updated
-                interrupted = True
-            interrupted = interrupted or stop.requested
+        counts = [0, 0]  # new landmarks, pruned ones (of the steps finished)
+
+        def step(s: int) -> None:
+            if s > 0:
+                self.predict(state, log.motion[s], log.motion_cov[s])
+            z, R, ids = log.observations(s)
+            info = self.update(state, z, R, ids, max_range=log.max_range, fov=log.fov)
+            a = int(log.obs_offsets[s])
+            assoc[a : a + z.shape[0]] = info.associations
+            nis[s] = info.nis
+            dof[s] = info.dof
+            poses[s] = state.mean[:3]
+            covs[s] = state.cov[:3, :3]
+            step_new, step_pruned = int(info.new.sum()), int(info.pruned)
+            if callback is not None:
+                callback(s, state, info)
+            if progress is not None:
+                progress.update(1)
+            counts[0] += step_new
+            counts[1] += step_pruned
+
+        done, interrupted, kept = run_steps(
+            S, step, lambda: _landmarks_of(state), with_callback=callback is not None
+        )
+        n_new, n_pruned = counts
         if done < S:
             log, S = finished_steps(log, done), done
             poses, covs, nis, dof = poses[:S], covs[:S], nis[:S], dof[:S]
             assoc = assoc[: log.n_observations]
-        if kept is None or kept[0] != done:  # the state is between steps (not caught in one)
-            kept = (done, _landmarks_of(state))
-        landmarks, landmark_covs, landmark_ids, landmark_seen = kept[1]
+        landmarks, landmark_covs, landmark_ids, landmark_seen = kept
         elapsed = time.perf_counter() - t0
         return LandmarkSLAMResult(
             algorithm="ekf",

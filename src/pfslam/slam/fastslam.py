@@ -63,9 +63,14 @@ from numpy.typing import ArrayLike, NDArray
 from pfslam.filters.resampling import get_resampler
 from pfslam.filters.weights import log_normalize
 from pfslam.geometry import wrap_angle
-from pfslam.interrupt import deferred_interrupt
 from pfslam.slam.association import chi2_gate
-from pfslam.slam.frontends.base import LandmarkLog, LandmarkSLAMResult, finished_steps, trajectory_at_odometry
+from pfslam.slam.frontends.base import (
+    LandmarkLog,
+    LandmarkSLAMResult,
+    finished_steps,
+    run_steps,
+    trajectory_at_odometry,
+)
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -1051,49 +1056,33 @@ class FastSLAM:
         assoc_hist: list[IntArray] = []
         zero = np.zeros(3)
         zero_cov = np.zeros((3, 3))
-        interrupted = False
-        done = 0  # steps completed (callback and progress included)
-        kept = None  # (steps, _best_map of the state after them), taken before each step if snap
-        with deferred_interrupt() as stop:
-            # a KeyboardInterrupt can land inside a step only from the callback or without the deferral
-            snap = callback is not None or not stop.active
-            try:
-                for s in range(S):
-                    if stop.requested:
-                        break
-                    if s > 0 and snap:
-                        kept = (s, _best_map(state))
-                    z, R, ids = log.observations(s)
-                    mot = log.motion[s] if s > 0 else zero
-                    mcov = log.motion_cov[s] if s > 0 else zero_cov
-                    _, info = self.step(
-                        state, mot, mcov, z, R, ids, gen, max_range=log.max_range, fov=log.fov
-                    )
-                    # weighted estimate before resampling = after (resampling keeps the distribution)
-                    W = state.weights
-                    fmean[s], fcov[s] = _weighted_pose(state.poses, W)
-                    hist[s] = state.poses
-                    anc[s] = info.ancestors
-                    ess[s] = info.ess
-                    res[s] = info.resampled
-                    assoc_hist.append(info.associations)
-                    if callback is not None:
-                        callback(s, state, info)
-                    if progress is not None:
-                        progress.update(1)
-                    done = s + 1
-            except KeyboardInterrupt:  # keep what was done (docs/design.md, section CLI)
-                if not snap:
-                    raise  # a second Ctrl-C inside a step: the state is half-updated
-                interrupted = True
-            interrupted = interrupted or stop.requested
+
+        def step(s: int) -> None:
+            z, R, ids = log.observations(s)
+            mot = log.motion[s] if s > 0 else zero
+            mcov = log.motion_cov[s] if s > 0 else zero_cov
+            _, info = self.step(state, mot, mcov, z, R, ids, gen, max_range=log.max_range, fov=log.fov)
+            # weighted estimate before resampling = after (resampling keeps the distribution)
+            W = state.weights
+            fmean[s], fcov[s] = _weighted_pose(state.poses, W)
+            hist[s] = state.poses
+            anc[s] = info.ancestors
+            ess[s] = info.ess
+            res[s] = info.resampled
+            assoc_hist.append(info.associations)
+            if callback is not None:
+                callback(s, state, info)
+            if progress is not None:
+                progress.update(1)
+
+        done, interrupted, kept = run_steps(
+            S, step, lambda: _best_map(state), with_callback=callback is not None
+        )
         if done < S:
             log, S = finished_steps(log, done), done
             hist, anc, fmean, fcov, ess, res = hist[:S], anc[:S], fmean[:S], fcov[:S], ess[:S], res[:S]
             assoc_hist = assoc_hist[:S]
-        if kept is None or kept[0] != done:  # the state is between steps (not caught in one)
-            kept = (done, _best_map(state))
-        best, slots_b, means_b, covs_b, seen_b, n_slots_b, pool_blocks, pool_used = kept[1]
+        best, slots_b, means_b, covs_b, seen_b, n_slots_b, pool_blocks, pool_used = kept
         path = np.empty((S, 3))
         lineage = np.empty(S, dtype=np.int64)
         b = best

@@ -28,6 +28,7 @@ the odometry was sampled.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -36,6 +37,7 @@ from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from pfslam.geometry import compose, wrap_angle
+from pfslam.interrupt import deferred_interrupt
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -267,6 +269,41 @@ def finished_steps(log: LandmarkLog, done: int) -> LandmarkLog:
     if done == 0:
         raise KeyboardInterrupt
     return log.slice_steps(done)
+
+
+def run_steps(
+    n_steps: int, step: Callable[[int], None], snapshot: Callable[[], Any], *, with_callback: bool
+) -> tuple[int, bool, Any]:
+    """Run ``step(s)`` for ``s = 0 .. n_steps - 1`` under the interrupt rules of :func:`finished_steps`.
+
+    ``step`` runs one whole step (the filter's update, its records, the callback and progress);
+    ``snapshot()`` returns the part of the state a result needs (taken before each step when an
+    interrupt can land inside one: ``with_callback``, or without the deferral).  Returns ``(done,
+    interrupted, kept)``: the steps finished, whether the run was interrupted, and the snapshot of the
+    state after those steps.
+    """
+    done = 0
+    kept = None  # (steps, snapshot of the state after them)
+    interrupted = False
+    with deferred_interrupt() as stop:
+        # a KeyboardInterrupt can land inside a step only from the callback or without the deferral
+        snap = with_callback or not stop.active
+        try:
+            for s in range(n_steps):
+                if stop.requested:
+                    break
+                if s > 0 and snap:
+                    kept = (s, snapshot())
+                step(s)
+                done = s + 1
+        except KeyboardInterrupt:  # keep what was done (docs/design.md, section CLI)
+            if not snap:
+                raise  # a second Ctrl-C inside a step: the state is half-updated
+            interrupted = True
+        interrupted = interrupted or stop.requested
+    if kept is None or kept[0] != done:  # the state is between steps (not caught in one)
+        kept = (done, snapshot())
+    return done, interrupted, kept[1]
 
 
 def compose_jacobians(a: ArrayLike, b: ArrayLike) -> tuple[Array, Array]:
