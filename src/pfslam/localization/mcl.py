@@ -1105,7 +1105,6 @@ class MCL:
         ts, poses, covs, conv, upd, npart, wdom, pinj, lines, step_s = ([] for _ in range(10))
         timings = {"motion": 0.0, "weighting": 0.0, "estimate": 0.0, "resampling": 0.0, "total": 0.0}
         interrupted = False
-        i = 0
         done = 0  # scans recorded; ``state`` is the state after them
         lists = (ts, poses, covs, conv, upd, npart, wdom, pinj, lines, step_s)
         with deferred_interrupt() as stop:
@@ -1133,9 +1132,8 @@ class MCL:
                         timings[key] = timings.get(key, 0.0) + v
                     if progress is not None:
                         progress.update(1)
-                    if callback is not None and callback(i, rec, state, est) is False:
+                    if callback is not None and callback(done - 1, rec, state, est) is False:
                         break
-                    i += 1
             except KeyboardInterrupt:
                 interrupted = True
                 for lst in lists:  # a step caught before it was recorded in full
