@@ -73,7 +73,8 @@ SITES = ["intel", "aces", "fr079", "fr101", "fr-campus", "inf-corridor"]
 #: (``alpha_fast=0.5``): in buildings of repeated corridors (Freiburg 079) a wrong pose after a
 #: kidnapping still explains 55-65 % of what the right one does, which the former 0.5 dead band never
 #: reacted to (64 % recovered); provisional random particles (``inject_confirm``) keep the false
-#: alarms of clutter and passers-by from moving the belief.
+#: alarms of clutter and passers-by from moving the belief. Since session 10 the reported pose is the
+#: converged cluster mean refined on the whole scan (``refine``; ``--no-refine``: the mean itself).
 TRACKING = dict(
     n_particles=2000,
     max_beams=90,
@@ -84,6 +85,7 @@ TRACKING = dict(
     alpha_fast=0.5,
     inject_threshold=0.3,
     min_ess=0.1,
+    refine=True,
 )
 ALPHA = (0.05, 0.005, 0.02, 0.005)
 SIGMA_HIT = 0.05
@@ -758,6 +760,11 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--quiet", action="store_true")
     ap.add_argument(
+        "--no-refine",
+        action="store_true",
+        help="report the converged cluster mean itself, not refined on the whole scan (MCL(refine=False))",
+    )
+    ap.add_argument(
         "--preset",
         choices=["pfslam", "textbook"],
         default="pfslam",
@@ -788,6 +795,7 @@ def main(argv=None) -> int:
     )
     args = ap.parse_args(argv)
     BEAM_SKIP = float(args.beam_skip)
+    TRACKING["refine"] = not args.no_refine
     subset = None if args.subset is None else tuple(int(v) for v in args.subset.split(":"))
     sites = SITES if args.site == "all" else [args.site]
     args.out.mkdir(parents=True, exist_ok=True)

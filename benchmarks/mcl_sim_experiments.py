@@ -96,8 +96,12 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--beam-skip", type=float, default=mx.BEAM_SKIP, help="beam skipping distance [m] (0: off)"
     )
+    ap.add_argument(
+        "--no-refine", action="store_true", help="report the cluster mean itself (MCL(refine=False))"
+    )
     args = ap.parse_args(argv)
     mx.BEAM_SKIP = float(args.beam_skip)
+    mx.TRACKING["refine"] = not args.no_refine
     args.out.mkdir(parents=True, exist_ok=True)
     per_world = []
     for w in args.worlds:

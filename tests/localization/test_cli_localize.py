@@ -72,6 +72,25 @@ def test_tracking_run_writes_every_output(files, scenario):
     assert 6 <= s["outputs"]["frames"] <= 7  # every 14th scan of 80, and the last one
 
 
+def test_no_refine_reports_the_cluster_mean(files, scenario):
+    """Same seed with and without ``--no-refine``: the summaries say which, the trajectories differ, and
+    the refined one is no less accurate (median, 2 mm tolerance)."""
+    d, n = files
+    x, y, t = scenario.true[0]
+    med = {}
+    for flag in ([], ["--no-refine"]):
+        out = d / f"out-refine{len(flag)}"
+        argv = ["localize", str(d / "run.clf"), "--map", str(d / "map.yaml"), "--out", str(out), "--quiet"]
+        argv += ["--initial-pose", f"{x},{y},{t}", "--initial-std", "0.02,0.02,0.01", "--particles", "300"]
+        assert main(argv + ["--update-min-d", "0", "--update-min-a", "0"] + flag) == 0
+        s = json.loads((out / "summary.json").read_text())
+        assert s["parameters"]["refine"] is (not flag)
+        _, poses = read_tum(out / "trajectory.tum")
+        med[bool(flag)] = (np.median(np.hypot(*(poses[:, :2] - scenario.true[:n, :2]).T)), poses)
+    assert not np.array_equal(med[False][1], med[True][1])
+    assert med[False][0] <= med[True][0] + 0.002
+
+
 def test_global_run_converges(files, scenario):
     d, n = files
     out = d / "out-global"

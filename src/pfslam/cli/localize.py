@@ -95,6 +95,12 @@ def register(sub) -> None:
     )
     p.add_argument("--no-recovery", action="store_true", help="no random particles (plain MCL / KLD)")
     p.add_argument(
+        "--no-refine",
+        action="store_true",
+        help="report the converged cluster mean itself (as AMCL does), not refined by matching the whole "
+        "scan against the map around it (MCL(refine=...))",
+    )
+    p.add_argument(
         "--injection",
         choices=["uniform", "sensor"],
         default=None,
@@ -325,6 +331,7 @@ def run(args) -> int:
         alpha_slow=0.001,
         alpha_fast=0.0 if args.no_recovery else 0.2,
         inject_threshold=0.5,
+        refine=not args.no_refine,
     )
     try:
         if args.filter == "marginal":
@@ -423,6 +430,7 @@ def run(args) -> int:
             "update_min_a": args.update_min_a,
             "resampler": args.resampler,
             "recovery": not args.no_recovery,
+            "refine": not args.no_refine,
             "injection": args.injection,
             "beam_skip": args.beam_skip,
             "odom": args.odom,

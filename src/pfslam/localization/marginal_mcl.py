@@ -88,6 +88,8 @@ from pfslam.types import LaserScan
 from .cluster import PoseEstimate, dominant_cluster
 from .kld import kld_bound, occupied_bins
 from .mcl import MCL, MCLState
+from .refine import STENCIL as _STENCIL
+from .refine import pattern_search
 
 Array = NDArray[np.float64]
 
@@ -267,14 +269,6 @@ class ScanProposal:
         return out
 
 
-#: Offsets of the 3 x 3 x 3 stencil (centre first).
-_STENCIL = np.array(
-    [(0, 0, 0)]
-    + [(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) != (0, 0, 0)],
-    dtype=np.float64,
-)
-
-
 class MarginalMCL(MCL):
     """MCL with marginal-particle-filter weights and a scan-matching mixture proposal.
 
@@ -411,23 +405,7 @@ class MarginalMCL(MCL):
             ll = self.weigher.loglik(np.ascontiguousarray(P), off, r, a, zmax)
             return beta * np.where(np.isnan(ll), -np.inf, ll)
 
-        sxy, sth = self.match_step
-        it = 0
-        best = -np.inf
-        while it < self.match_iters:
-            P = x + _STENCIL * np.array([sxy, sxy, sth])
-            v = f(P)
-            it += 1
-            k = int(np.argmax(v))
-            best = float(v[k])
-            if k == 0 or not v[k] > v[0]:
-                if sxy <= self.match_tol[0] and sth <= self.match_tol[1]:
-                    break
-                sxy = max(0.5 * sxy, 0.5 * self.match_tol[0])
-                sth = max(0.5 * sth, 0.5 * self.match_tol[1])
-            else:
-                x = P[k].copy()
-        x[2] = wrap_angle(x[2])
+        x, best, it = pattern_search(f, x, self.match_step, self.match_tol, self.match_iters)
         hx, ht = self.hessian_step
         h = np.array([hx, hx, ht])
         P = x + _STENCIL * h
@@ -674,7 +652,7 @@ class MarginalMCL(MCL):
             w_fast = w_avg if w_fast <= 0 else w_fast + self.alpha_fast * (w_avg - w_fast)
         t3 = time.perf_counter()
         timings["weighting"] = t3 - t1 - timings["proposal"]
-        est, _ = dominant_cluster(x, logw, **self.cluster_kw)
+        est = self.refined(dominant_cluster(x, logw, **self.cluster_kw)[0], scan)
         t4 = time.perf_counter()
         timings["estimate"] = t4 - t3
         # ---- augmented MCL: a drop of the fit injects random particles (MCL's resampling)
@@ -723,6 +701,7 @@ class MarginalMCL(MCL):
             updated=True,
             n_particles=n,
             extra={
+                **est.extra,
                 "timings": timings,
                 "ess": ess,
                 "beams": int(r.shape[0]),

@@ -82,6 +82,7 @@ from pfslam.types import LaserScan
 from .cluster import PoseEstimate, dominant_cluster
 from .kernels import kld_draw_kernel, normalize_kernel, temper_kernel
 from .kld import KLDConfig, dense_bin_keys
+from .refine import pattern_search, prior_objective
 from .sampling import MapView, gaussian_poses, uniform_free_poses
 from .sensors import (
     BeamWeigher,
@@ -367,6 +368,17 @@ class MCL:
         it is discarded, the filter updates at once and diffuses the particles by ``jump_noise``.
     jump_noise : (sigma_xy, sigma_theta)
         Diffusion after an odometry jump.
+    refine : bool
+        Report, once the belief has converged, the cluster mean refined by a local search on the fine
+        sensor model's log-likelihood of all the scan's usable beams plus a Gaussian prior around the
+        mean (:mod:`~pfslam.localization.refine`); the particles are not changed (False: the cluster
+        mean, as AMCL reports it; ``pfslam localize`` refines unless ``--no-refine``).
+    refine_prior : (sigma_xy, sigma_theta)
+        Standard deviations [m], [rad] of that prior (0.05 m, 0.02 rad).
+    refine_step, refine_tol : (float, float)
+        Initial and final step [m], [rad] of the search (0.02 m / 0.01 rad, 2 mm / 1 mrad).
+    refine_iters : int
+        Stencil evaluations at most (60).
     cluster_xy, cluster_theta : float
         Cluster grid for the estimate.
     converged_weight, converged_xy, converged_theta : float
@@ -414,6 +426,11 @@ class MCL:
         extra_noise: Iterable[tuple[float, float, float]] | None = None,
         odom_jump: float | None = 3.0,
         jump_noise: tuple[float, float] = (0.5, 0.5),
+        refine: bool = False,
+        refine_prior: tuple[float, float] = (0.05, 0.02),
+        refine_step: tuple[float, float] = (0.02, 0.01),
+        refine_tol: tuple[float, float] = (0.002, 0.001),
+        refine_iters: int = 60,
         cluster_xy: float = 0.5,
         cluster_theta: float = math.radians(30.0),
         converged_weight: float = 0.9,
@@ -465,6 +482,20 @@ class MCL:
         self.laser_offset = None if laser_offset is None else self._pose3(laser_offset, "laser_offset")
         self.update_min_d = float(update_min_d)
         self.update_min_a = float(update_min_a)
+        for name, v in (
+            ("refine_prior", refine_prior),
+            ("refine_step", refine_step),
+            ("refine_tol", refine_tol),
+        ):
+            if len(v) != 2 or not all(math.isfinite(float(x)) and float(x) > 0 for x in v):
+                raise ValueError(f"MCL: {name} must be two positive numbers, got {v!r}")
+        if refine_iters < 1:
+            raise ValueError(f"MCL: refine_iters must be >= 1, got {refine_iters}")
+        self.refine = bool(refine)
+        self.refine_prior = (float(refine_prior[0]), float(refine_prior[1]))
+        self.refine_step = (float(refine_step[0]), float(refine_step[1]))
+        self.refine_tol = (float(refine_tol[0]), float(refine_tol[1]))
+        self.refine_iters = int(refine_iters)
         self.max_beams = max_beams
         self.beam_step = beam_step
         self.min_range = float(min_range)
@@ -583,13 +614,13 @@ class MCL:
         """``"<motion>+<sensor>"`` with ``fused`` for the numba kernels."""
         return f"{type(self.motion_model).__name__}+{self.weigher.kind}"
 
-    def select_beams(self, scan: LaserScan) -> tuple[Array, Array, float]:
+    def select_beams(self, scan: LaserScan, *, all_beams: bool = False) -> tuple[Array, Array, float]:
         """Cleaned and subsampled beams of a scan: ``ranges (b,), angles (b,), max_range``.
 
         NaN, +-inf and negative readings become max-range readings (``docs/design.md``); readings
         below ``min_range`` are dropped; ``max_beams`` evenly spaced beams (or every ``beam_step``-th)
-        are kept; the sensor model then drops what it does not use (the likelihood field skips
-        max-range readings).
+        are kept (``all_beams``: every beam); the sensor model then drops what it does not use (the
+        likelihood field skips max-range readings).
         """
         r = np.asarray(scan.ranges, dtype=np.float64)
         a = np.asarray(scan.angles, dtype=np.float64)
@@ -599,7 +630,9 @@ class MCL:
                 f"scan at line {scan.line}: max_range must be a positive number, got {scan.max_range!r}"
             )
         b = r.shape[0]
-        if self.beam_step is not None:
+        if all_beams:
+            idx = np.arange(b)
+        elif self.beam_step is not None:
             idx = np.arange(0, b, self.beam_step)
         elif self.max_beams is not None and b > self.max_beams:
             idx = np.unique(np.round(np.linspace(0, b - 1, self.max_beams)).astype(np.int64))
@@ -691,6 +724,23 @@ class MCL:
         )
 
     # ----------------------------------------------------------------------------------- filter
+
+    def refined(self, est: PoseEstimate, scan: LaserScan) -> PoseEstimate:
+        """``est`` with its pose refined on ``scan`` (see ``refine``) if it is converged and ``refine`` is on;
+        ``extra["cloud_pose"]`` keeps the cluster mean."""
+        if not (self.refine and est.converged):
+            return est
+        r, a, zmax = self.select_beams(scan, all_beams=True)
+        if r.shape[0] == 0:
+            return est
+        off = self._offset(scan)
+
+        def loglik(P: Array) -> Array:
+            return self.weigher.loglik(np.ascontiguousarray(P), off, r, a, zmax)
+
+        f = prior_objective(loglik, est.pose, self.refine_prior)
+        pose, _, _ = pattern_search(f, est.pose, self.refine_step, self.refine_tol, self.refine_iters)
+        return replace(est, pose=pose, extra={**est.extra, "cloud_pose": est.pose.copy()})
 
     def estimate(self, state: MCLState) -> PoseEstimate:
         """Dominant-cluster estimate of a state."""
@@ -821,6 +871,7 @@ class MCL:
         if slow_pending and est.converged and self.fit_ref is not None:
             w_slow = self.fit_ref  # first converged estimate after a global start (module notes)
             slow_pending = False
+        est = self.refined(est, scan)
         t3 = time.perf_counter()
         timings["estimate"] = t3 - t2
         # ---- resampling (with random particles, KLD)
@@ -886,6 +937,7 @@ class MCL:
             updated=True,
             n_particles=state.n,
             extra={
+                **est.extra,
                 "timings": timings,
                 "ess": ess,
                 "beams": nb,
