@@ -22,17 +22,11 @@ ALPHA = (0.05, 0.005, 0.02, 0.005)
 
 
 def make(scenario, **kw):
-    base = dict(
-        n_particles=500,
-        update_min_d=0.0,
-        update_min_a=0.0,
-        max_beams=60,
-        extra_noise=[(0.5, 0.02, 0.02)],
-        alpha_fast=0.0,
-    )
-    base.update(kw)
+    """The tracking filter of ``test_mcl.py`` (500 particles, 60 beams, no recovery), with ``kw``."""
+    base = {"n_particles": 500, "update_min_d": 0.0, "update_min_a": 0.0, "max_beams": 60, "alpha_fast": 0.0}
+    base["extra_noise"] = [(0.5, 0.02, 0.02)]
     sensor = LikelihoodFieldModel(sigma_hit=0.05, z_hit=0.95, z_rand=0.05, max_range=10.0)
-    return MCL(scenario.grid, OdometryMotionModel(ALPHA), sensor, **base)
+    return MCL(scenario.grid, OdometryMotionModel(ALPHA), sensor, **base | kw)
 
 
 def test_stencil_is_the_3x3x3_cube_centre_first():
