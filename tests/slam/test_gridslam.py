@@ -227,3 +227,30 @@ def test_proposal_spread_along_a_featureless_corridor(cov):
         assert 0.05 < sx < 0.13 and abs(x[:, 0].mean() - 1.0) < 0.08
     else:
         assert sx < 0.01 and abs(x[:, 0].mean() - 1.0) < 0.03
+
+
+def test_log_evidence_known_answers(office_run):
+    """One particle: the evidence is that particle's cumulative log weight.  Eight particles, never
+    resampled (so each update's increments are the change of the cumulative weights): the evidence is
+    the sum of ``logsumexp(log W_before + increments)`` over the updates; the same seed gives it bit
+    for bit, another seed another value."""
+    scans = office_run.scans[:80]
+    one = GridSLAM(GridSLAMParams(particles=1))
+    r1 = one.run(scans, np.random.default_rng(2))
+    assert r1.n_updates > 5 and r1.log_evidence == one.log_evidence < 0
+    assert one.log_evidence == pytest.approx(float(one._cum[0]), rel=1e-12)
+
+    p = GridSLAMParams(particles=8, resampleThreshold=0.0)
+    slam = GridSLAM(p)
+    rng = np.random.default_rng(4)
+    expected = 0.0
+    for sc in scans:
+        logw, cum, first = slam.log_weights.copy(), slam._cum.copy(), slam.n_updates == 0
+        if slam.step(sc, rng) and not first:
+            inc = slam._cum - cum
+            m = float(np.max(logw + inc))
+            expected += m + math.log(float(np.exp(logw + inc - m).sum()))
+    assert slam.n_updates > 5 and not any(slam._resampled)
+    assert slam.log_evidence == pytest.approx(expected, rel=1e-12)
+    assert GridSLAM(p).run(scans, np.random.default_rng(4)).log_evidence == slam.log_evidence
+    assert GridSLAM(p).run(scans, np.random.default_rng(5)).log_evidence != slam.log_evidence

@@ -41,6 +41,7 @@ def test_slam_grid_writes_everything(sim_log, tmp_path):
     for k in ("scan_matching", "map_update", "resampling", "other", "total"):
         assert k in s["timings_s"]
     assert s["peak_memory_mb"] > 0 and s["data_duration_s"] > 0 and s["wall_s"] > 0
+    assert isinstance(s["log_evidence"], float) and s["log_evidence"] < 0
     assert s["map"]["shared_tiles"] > 0  # the first scan's tiles at least (measured: 9)
     _check_resamplings(s)
     # the poses: ATE RMSE against the simulated truth over these 70 scans measured 2.1 cm (seeds 0-3:

@@ -307,6 +307,7 @@ def run(args) -> int:
         "best_particle": result.best,
         "resamplings": result.n_resamplings,
         "failed_matches": result.failed_matches,
+        "log_evidence": result.log_evidence if math.isfinite(result.log_evidence) else None,
         "ess": [round(float(e), 3) for e in result.ess],
         "timings_s": result.timings,
         "map": {

@@ -414,6 +414,9 @@ class GridSLAMResult:
         (scan preparation, bookkeeping) and ``total`` (all of :meth:`GridSLAM.step`).
     interrupted : bool
         The run stopped on KeyboardInterrupt; the result holds what was done before.
+    log_evidence : float
+        The filter's estimate of the log marginal likelihood of the scans (see
+        :attr:`GridSLAM.log_evidence`).
     """
 
     timestamps: Array
@@ -425,6 +428,7 @@ class GridSLAMResult:
     failed_matches: int
     timings: dict[str, float] = field(default_factory=dict)
     interrupted: bool = False
+    log_evidence: float = 0.0
 
     @property
     def n_scans(self) -> int:
@@ -472,6 +476,7 @@ class GridSLAM:
         self._poses = np.zeros((self.n, 3))
         self._logw = np.full(self.n, -math.log(self.n))
         self._cum = np.zeros(self.n)
+        self._log_evidence = 0.0
         self._gh_u, self._gh_logw = hermite_nodes(p.proposal_rule)
         self._sigmas = p.sigma * 2.0 ** np.arange(p.levels - 1, -1, -1, dtype=np.float64)
         self._resample = get_resampler(p.resampler)
@@ -527,6 +532,17 @@ class GridSLAM:
     def last_info(self) -> Array:
         """Per-particle figures of the last update ``(N, 4)``: inliers, iterations, failed, log-weight."""
         return self._info.copy()
+
+    @property
+    def log_evidence(self) -> float:
+        """The filter's estimate of the log marginal likelihood of the scans so far: the sum over updates
+        of ``log sum_i W_i exp(l_i)``, ``W`` the normalised weights before the update and ``l_i`` each
+        particle's log weight increment (the proposal's normaliser, divided by ``ogain``; Doucet, de
+        Freitas & Gordon 2001).  Comparable between runs of the same log with the same parameters (e.g.
+        seeds): on ACES and the Infinite Corridor the runs that closed their loops were the most likely
+        ones (BENCHMARKS.md, grid SLAM, session 10); with one particle it is that particle's cumulative
+        log weight.  ``-inf`` once every particle had weight zero at an update."""
+        return float(self._log_evidence)
 
     def best_particle(self) -> int:
         """Index of the particle reported (``GridSLAMParams.best``)."""
@@ -655,7 +671,7 @@ class GridSLAM:
         t2 = time.perf_counter()
         self.timings["scan_matching"] += t2 - t1
         failed = int(self._info[:, INFO_FAILED].sum())
-        logw, _ = log_normalize(self._logw + inc, all_zero="uniform")
+        logw, log_z = log_normalize(self._logw + inc, all_zero="uniform")
         self._dirty = True
         self._failed += failed
         m.insert(compose(new, prep.offset), prep.ranges, prep.angles, prep.is_hit)
@@ -664,6 +680,7 @@ class GridSLAM:
         # commit
         self._poses = new
         self._cum = self._cum + inc
+        self._log_evidence += float(log_z)
         self._node = self._add_nodes(new, self._node, k)
         W = np.exp(logw)
         e = float(ess_of(logw))
@@ -806,6 +823,7 @@ class GridSLAM:
             failed_matches=int(self._failed),
             timings=self.timing_split(),
             interrupted=bool(interrupted),
+            log_evidence=self.log_evidence,
         )
 
     def map_probability(
