@@ -105,6 +105,22 @@ def test_tracking_with_refinement_same_particles_no_worse(scenario):
     assert not np.array_equal(runs[False].poses, runs[True].poses)
 
 
+def test_scans_between_updates_are_refined_too(scenario):
+    """Updates only every 0.5 m / 0.3 rad: the poses of the scans in between, chained by odometry from
+    the last update, come closer to the truth when refined (median at least 20 % lower); the update
+    poses are those of a run that refines at updates only (the state chains from them)."""
+    med = {}
+    for flag in (False, True):
+        res = make(scenario, refine=flag, update_min_d=0.5, update_min_a=0.3).run(
+            scenario.scans, np.random.default_rng(1), initial_pose=scenario.true[0], initial_cov=(1e-4,) * 3
+        )
+        between_ = ~res.updated
+        assert 50 < between_.sum() < len(scenario.scans) - 10
+        e = np.hypot(*(res.poses[between_, :2] - scenario.true[between_, :2]).T)
+        med[flag] = np.median(e)
+    assert med[True] < 0.8 * med[False], med
+
+
 @pytest.mark.parametrize(
     "kw",
     [

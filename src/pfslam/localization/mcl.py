@@ -372,7 +372,8 @@ class MCL:
         Report, once the belief has converged, the cluster mean refined by a local search on the fine
         sensor model's log-likelihood of all the scan's usable beams plus a Gaussian prior around the
         mean (:mod:`~pfslam.localization.refine`); the particles are not changed (False: the cluster
-        mean, as AMCL reports it; ``pfslam localize`` refines unless ``--no-refine``).
+        mean, as AMCL reports it; ``pfslam localize`` refines unless ``--no-refine``).  Scans between
+        updates are refined the same way around the pose chained by odometry from the last update.
     refine_prior : (sigma_xy, sigma_theta)
         Standard deviations [m], [rad] of that prior (0.05 m, 0.02 rad).
     refine_step, refine_tol : (float, float)
@@ -794,14 +795,19 @@ class MCL:
         if not (first or moved or jump):
             pose = compose(state.est_pose, accum)
             new = replace(state, last_odom=odom, accum=accum, n_steps=state.n_steps + 1)
-            return new, PoseEstimate(
-                pose=pose,
-                cov=state.est_cov.copy(),
-                weight=1.0,
-                converged=state.converged,
-                updated=False,
-                n_particles=state.n,
-                extra={},
+            # the scans between updates are refined too (the chain from the last update's pose is the
+            # centre of the prior); the state keeps chaining from the update's own estimate
+            return new, self.refined(
+                PoseEstimate(
+                    pose=pose,
+                    cov=state.est_cov.copy(),
+                    weight=1.0,
+                    converged=state.converged,
+                    updated=False,
+                    n_particles=state.n,
+                    extra={},
+                ),
+                scan,
             )
         timings = {}
         # ---- motion
