@@ -310,7 +310,14 @@ def main(argv=None) -> int:
         "--table", action="store_true", help="print a markdown table of the tracking JSONs in --out"
     )
     ap.add_argument("--quiet", action="store_true")
+    ap.add_argument(
+        "--no-refine",
+        action="store_true",
+        help="report the cluster mean (the setting of the MPF-MCL figures in BENCHMARKS.md, measured before "
+        "the refined pose became the harness default)",
+    )
     args = ap.parse_args(argv)
+    mx.TRACKING["refine"] = not args.no_refine
     kinds = [k for k in args.filters.split(",") if k]
     bad = [k for k in kinds if k not in FILTERS]
     if bad:
