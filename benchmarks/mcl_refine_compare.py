@@ -32,6 +32,7 @@ def run_site(site: str, out: Path, seed: int = 0, data=None) -> Path:
     grid = mx.build_map(scans, ref)
     odd = np.arange(1, len(ref), 2)
     errs = {}
+    previous = mx.TRACKING["refine"]
     for flag in (True, False):
         mx.TRACKING["refine"] = flag
         keep: dict = {}
@@ -43,7 +44,7 @@ def run_site(site: str, out: Path, seed: int = 0, data=None) -> Path:
             f"p95 {100 * o['pos_p95_m']:.2f} cm, lost {o['lost_count']}",
             flush=True,
         )
-    mx.TRACKING["refine"] = True
+    mx.TRACKING["refine"] = previous
     path = out / f"refine-{site}.npz"
     np.savez(path, **errs)
     return path

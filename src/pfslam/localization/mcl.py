@@ -728,7 +728,8 @@ class MCL:
 
     def refined(self, est: PoseEstimate, scan: LaserScan) -> PoseEstimate:
         """``est`` with its pose refined on ``scan`` (see ``refine``) if it is converged and ``refine`` is on;
-        ``extra["cloud_pose"]`` keeps the cluster mean."""
+        ``extra["cloud_pose"]`` keeps the pose it started from (the cluster mean at an update, the
+        odometry-chained pose between updates)."""
         if not (self.refine and est.converged):
             return est
         r, a, zmax = self.select_beams(scan, all_beams=True)
