@@ -192,6 +192,37 @@ def test_robust_kernels_reject_wrong_loops(rng):
     assert np.abs(rc.poses[:, :2] - g.poses[:, :2]).max() < 0.2
 
 
+def test_robust_mask_exempts_the_edges_it_leaves_out(rng):
+    """``robust_edges`` as a mask: an all-False mask is the plain solution to 1e-9; the wrong loops of
+    the test above exempted from DCS (and the right ones kept under it) pull the solution off by metres
+    again, with weight 1 on the exempted edges; a mask of the wrong shape or type is refused."""
+    g = _random_graph(rng, V=100, n_loops=60)
+    bad = np.arange(g.n_edges - 5, g.n_edges)
+    Z = g.measurements.copy()
+    Z[bad] = np.column_stack([rng.uniform(-5, 5, (5, 2)), rng.uniform(-np.pi, np.pi, 5)])
+    gb = PoseGraph(
+        pose_ids=g.pose_ids,
+        poses=g.odometry_initial_guess().poses,
+        edges=g.edges,
+        measurements=Z,
+        information=g.information,
+    )
+    plain = optimize(gb, max_iterations=50)
+    none = optimize(gb, robust="dcs", robust_edges=np.zeros(g.n_edges, bool), max_iterations=50)
+    np.testing.assert_allclose(none.poses, plain.poses, atol=1e-9)
+    mask = np.abs(g.edges[:, 0] - g.edges[:, 1]) != 1
+    mask[bad] = False
+    r = optimize(gb, robust="dcs", robust_edges=mask, max_iterations=100)
+    assert np.abs(r.poses[:, :2] - g.poses[:, :2]).max() > 0.5
+    np.testing.assert_allclose(r.weights[bad], 1.0)
+    with pytest.raises(ValueError, match="mask"):
+        optimize(gb, robust="dcs", robust_edges=np.ones(3, bool))
+    with pytest.raises(ValueError, match="mask"):
+        optimize(gb, robust="dcs", robust_edges=np.ones(g.n_edges))
+    with pytest.raises(ValueError, match="robust_edges"):
+        optimize(gb, robust="dcs", robust_edges="odometry")
+
+
 def test_robust_kernel_functions():
     """ρ' is the derivative of ρ (central differences) and ρ(s) = s near 0, for every kernel."""
     s = np.array([0.01, 0.5, 2.0, 7.0, 30.0, 400.0])

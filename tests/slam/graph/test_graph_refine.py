@@ -11,8 +11,11 @@ from pfslam.sim import scenario
 from pfslam.sim.world import make_office
 from pfslam.slam.graph.refine import (
     RefineParams,
+    _Graph,
     _match,
+    _optimize,
     _reverse_score,
+    _trust_group,
     keyframe_indices,
     reference_points,
     refine_trajectory,
@@ -169,3 +172,52 @@ def test_odometry_guess_repairs_a_gross_turn_of_the_initial_trajectory(office_ru
     without, _ = refine_trajectory(r.scans, bad, params=off)
     a2 = ate(r.timestamps, without, r.timestamps, r.true_poses).summary()["ate_rmse"]
     assert a2 > 2 * a1 + 0.02
+
+
+def _group_case(olds, *, off_last=(0.0, 0.0, 0.0)):
+    """A trajectory along x whose keyframes 100-109 carry one rigid error (2 m along x, 1 deg) relative
+    to the true poses, and loop edges from keyframes 100-109 to the old keyframes ``olds``, measured
+    from the truth (the last one perturbed by ``off_last``)."""
+    from pfslam.geometry import compose
+
+    true = np.column_stack([np.arange(110.0), np.zeros(110), np.zeros(110)])
+    true[60:, 1] = 5.0  # the second pass runs beside the first
+    err = np.array([2.0, 0.0, np.radians(1.0)])
+    est = true.copy()
+    est[100:] = compose(err, true[100:])
+    g = _Graph()
+    for k in range(1, 110):
+        g.add(k - 1, k, between(est[k - 1], est[k]), 400.0 * np.eye(3), False)  # matched, 5 cm
+    loops, trusted = [], []
+    for n, (i, j) in enumerate(zip(olds, range(100, 100 + len(olds)), strict=True)):
+        z = between(true[i], true[j])
+        if n == len(olds) - 1:
+            z = compose(z, np.asarray(off_last))
+        g.add(i, j, z, 400.0 * np.eye(3), True)
+        loops.append((i, j))
+        trusted.append(False)
+    return loops, g, trusted, est
+
+
+def test_consistent_loop_group_is_trusted():
+    """Loop edges that call for one correction of the estimate's last stretch, into two parts of the old
+    map, become trusted (exempt from the robust kernel); into one part only (what a corridor aliasing
+    along itself gives), or with the newest edge disagreeing by 0.5 m, they do not.  Trusted, the
+    optimizer moves the stretch most of the way to the loops (all edges of equal weight: keyframe 102
+    ends under 1 m from the truth, measured 0.12 m); under DCS alone it stays 2.5 m off."""
+    p = RefineParams(group_size=4)
+    loops, g, trusted, est = _group_case([40, 41, 42, 90, 91])
+    assert _trust_group(loops, g, trusted, est, 104, p) == [0, 1, 2, 3, 4] and all(trusted)
+    loops, g, trusted, est = _group_case([40, 41, 42, 43, 44])
+    assert _trust_group(loops, g, trusted, est, 104, p) == [] and not any(trusted)
+    loops, g, trusted, est = _group_case([40, 41, 42, 90, 91], off_last=(0.5, 0.0, 0.0))
+    assert _trust_group(loops, g, trusted, est, 104, p) == [] and not any(trusted)
+    loops, g, trusted, est = _group_case([40, 41, 90])  # fewer than group_size
+    assert _trust_group(loops, g, trusted, est, 102, p) == []
+    loops, g, trusted, est = _group_case([40, 41, 42, 90, 91])
+    free, _, _ = _optimize(g, est.copy(), p, trusted)
+    _trust_group(loops, g, trusted, est, 104, p)
+    fixed, _, _ = _optimize(g, est.copy(), p, trusted)
+    truth_102 = np.array([102.0, 5.0])
+    assert np.hypot(*(free[102, :2] - truth_102)) > 1.9
+    assert np.hypot(*(fixed[102, :2] - truth_102)) < 1.0

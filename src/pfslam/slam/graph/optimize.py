@@ -237,7 +237,7 @@ class _Problem:
     n_free: int
 
 
-def _problem(graph: PoseGraph, fixed_rows: IntArray, robust_edges: str) -> _Problem:
+def _problem(graph: PoseGraph, fixed_rows: IntArray, robust_edges: str | NDArray[np.bool_]) -> _Problem:
     V, M = graph.n_poses, graph.n_landmarks
     ia, ib = graph.pose_index(graph.edges[:, 0]), graph.pose_index(graph.edges[:, 1])
     if graph.n_landmark_edges:
@@ -245,7 +245,9 @@ def _problem(graph: PoseGraph, fixed_rows: IntArray, robust_edges: str) -> _Prob
         il = graph.landmark_index(graph.landmark_edges[:, 1])
     else:
         ip = il = np.zeros(0, np.int64)
-    if robust_edges == "all":
+    if not isinstance(robust_edges, str):
+        rp = np.asarray(robust_edges, bool).copy()
+    elif robust_edges == "all":
         rp = np.ones(graph.n_edges, bool)
     else:
         rp = np.abs(ia - ib) != 1
@@ -492,7 +494,7 @@ def optimize(
     method: Literal["gn", "lm"] = "gn",
     robust: Literal["huber", "cauchy", "dcs"] | None = None,
     robust_scale: float | None = None,
-    robust_edges: Literal["loops", "all"] = "loops",
+    robust_edges: Literal["loops", "all"] | ArrayLike = "loops",
     max_iterations: int = 100,
     tol: float = 1e-9,
     fixed: ArrayLike | str | None = None,
@@ -515,9 +517,10 @@ def optimize(
     robust_scale : float, optional
         Kernel width: ``δ`` on ``sqrt(eᵀΩe)`` for Huber and Cauchy (default ``sqrt(7.815)``, the 95 %
         point of χ²(3)), ``Φ`` for DCS (default 1).
-    robust_edges : {"loops", "all"}
+    robust_edges : {"loops", "all"} or array_like of bool, shape (E,)
         ``"loops"``: the kernel acts on every edge but those joining poses adjacent in id order (the
-        odometry) -- loop closures and pose-landmark edges; ``"all"``: on every edge.
+        odometry) -- loop closures and pose-landmark edges; ``"all"``: on every edge; a mask: on the
+        pose-pose edges where it is True (and on every pose-landmark edge).
     max_iterations : int
         Most linear solves (GN) or accepted steps (LM).
     tol : float
@@ -544,8 +547,16 @@ def optimize(
     """
     if method not in ("gn", "lm"):
         raise ValueError(f"method: expected 'gn' or 'lm', got {method!r}")
-    if robust_edges not in ("loops", "all"):
-        raise ValueError(f"robust_edges: expected 'loops' or 'all', got {robust_edges!r}")
+    if isinstance(robust_edges, str):
+        if robust_edges not in ("loops", "all"):
+            raise ValueError(f"robust_edges: expected 'loops', 'all' or a mask, got {robust_edges!r}")
+    else:
+        robust_edges = np.asarray(robust_edges)
+        if robust_edges.dtype != np.bool_ or robust_edges.shape != (graph.n_edges,):
+            raise ValueError(
+                f"robust_edges: a mask must be bool of shape ({graph.n_edges},), got {robust_edges.dtype} "
+                f"{robust_edges.shape}"
+            )
     _check_kernel(robust, robust_scale)
     if int(max_iterations) < 0:
         raise ValueError(f"max_iterations must be >= 0, got {max_iterations}")

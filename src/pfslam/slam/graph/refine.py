@@ -140,6 +140,19 @@ class RefineParams:
         Its width (DCS ``Φ``).
     reoptimize_xy, reoptimize_theta : float
         Re-optimize when an accepted loop disagrees with the estimate by more than this [m, rad].
+    group_size, group_window, group_xy, group_theta : int, int, float, float
+        **Consistent loop groups** (0 disables): when at least ``group_size`` loop edges ending in the
+        last ``group_window`` keyframes (the new one among them) disagree with the estimate, and their
+        disagreements -- where each says its keyframe should be, against where it is -- lie within
+        ``group_xy`` / ``group_theta`` [m, rad] of the new edge's, they are taken as one closure and
+        exempted from the robust kernel, provided they reach two parts of the old map (more than
+        ``loop_min_separation`` keyframes apart) and leave at least as many of the other loop edges
+        inliers.  One edge that disagrees with a long chain of matched odometry edges by metres gets a
+        DCS weight near zero, and so would every later one of a loop the estimate reached with that
+        error; several independent matches that call for the same correction are the evidence a single
+        one lacks.  Off by default (0, 20, 0.25 m, 0.03 rad): on Killian it closed the final loop that
+        DCS alone leaves open on some RBPF paths but accepted wrong groups on others, and the outcome
+        flips with micrometre changes of the input path (BENCHMARKS.md, grid SLAM, session 11).
     iterations : int
         Gauss-Newton iterations of each optimization.
     """
@@ -185,6 +198,10 @@ class RefineParams:
     robust_scale: float = 1.0
     reoptimize_xy: float = 0.05
     reoptimize_theta: float = 0.02
+    group_size: int = 0
+    group_window: int = 20
+    group_xy: float = 0.25
+    group_theta: float = 0.03
     iterations: int = 20
 
     def __post_init__(self) -> None:
@@ -215,6 +232,8 @@ class RefineInfo:
         ``(score, second, reverse score)`` of each accepted match.
     loop_weights : ndarray, shape (L,)
         Final robust weight of each loop edge (near 0: the optimizer discounted it).
+    loop_trusted : ndarray of bool, shape (L,)
+        Loop edges of a consistent group, exempt from the robust kernel (``RefineParams.group_size``).
     candidates, rejected : int
         Loop candidates verified, and of them rejected by the match tests.
     odometry_matched : int
@@ -234,6 +253,7 @@ class RefineInfo:
     loops: NDArray[np.int64]
     loop_scores: Array
     loop_weights: Array
+    loop_trusted: NDArray[np.bool_]
     candidates: int
     rejected: int
     odometry_matched: int
@@ -354,20 +374,79 @@ class _Graph:
         )
 
 
-def _optimize(g: _Graph, poses: Array, p: RefineParams) -> tuple[Array, Array, float]:
+def _optimize(g: _Graph, poses: Array, p: RefineParams, trusted: list[bool]) -> tuple[Array, Array, float]:
     pg = g.pose_graph(poses)
     robust = None if p.robust == "none" else p.robust
+    mask = np.asarray(g.is_loop, bool).copy()
+    mask[mask] = ~np.asarray(trusted, bool)
     res = optimize(
         pg,
         method="gn",
         robust=robust,
         robust_scale=p.robust_scale,
-        robust_edges="loops",
+        robust_edges=mask,
         max_iterations=p.iterations,
         tol=1e-6,
         fixed="first",
     )
     return res.poses, res.weights, res.chi2
+
+
+def _trust_group(
+    loops: list[tuple[int, int]], g: _Graph, trusted: list[bool], est: Array, j: int, p: RefineParams
+) -> list[int]:
+    """Mark the loop edges ending in the last ``group_window`` keyframes as trusted when at least
+    ``group_size`` of them call for the same correction as the newest one (``RefineParams``); returns
+    the loop numbers newly marked.
+
+    The correction an edge ``(i, k)`` calls for is the rigid motion ``T`` with ``T (+) est[k] = est[i]
+    (+) z``, ``T = (est[i] (+) z) (+) est[k]^-1``; over one stretch of a loop the estimate carries one
+    error relative to the old part of the map, so the edges of that stretch agree on ``T``."""
+    loop_idx = [q for q, is_loop in enumerate(g.is_loop) if is_loop]
+    recent = [n for n in range(len(loops)) if loops[n][1] > j - p.group_window]
+    if len(recent) < p.group_size:
+        return []
+    corr = np.array(
+        [compose(compose(est[loops[n][0]], g.z[loop_idx[n]]), inverse(est[loops[n][1]])) for n in recent]
+    )
+    d = corr - corr[-1]
+    d[:, 2] = np.arctan2(np.sin(d[:, 2]), np.cos(d[:, 2]))
+    agree = (np.hypot(d[:, 0], d[:, 1]) <= p.group_xy) & (np.abs(d[:, 2]) <= p.group_theta)
+    if int(agree.sum()) < p.group_size:
+        return []
+    # and they reach two parts of the old map (a corridor that aliases along itself gives a run of
+    # matches into one place that agree with each other just as well)
+    olds = np.array([loops[n][0] for n, ok in zip(recent, agree, strict=True) if ok])
+    if olds.max() - olds.min() <= p.loop_min_separation:
+        return []
+    new = [n for n, ok in zip(recent, agree, strict=True) if ok and not trusted[n]]
+    for n in new:
+        trusted[n] = True
+    return new
+
+
+def _optimize_with_group(
+    g: _Graph, poses: Array, p: RefineParams, trusted: list[bool], group: list[int]
+) -> tuple[Array, Array, float]:
+    """:func:`_optimize`, and if loop edges were newly trusted (``group``), also without them: the
+    group is kept only if it leaves at least as many of the other loop edges inliers (robust weight
+    above 0.5) -- a group of look-alike matches that agree with each other but not with the loops
+    already closed is taken back (``trusted`` is reset for it)."""
+    if not group:
+        return _optimize(g, poses, p, trusted)
+    with_g = _optimize(g, poses, p, trusted)
+    without = list(trusted)
+    for n in group:
+        without[n] = False
+    without_g = _optimize(g, poses, p, without)
+    others = np.ones(len(trusted), bool)
+    others[group] = False
+    loop_rows = np.flatnonzero(np.asarray(g.is_loop, bool))[others]
+    if int(np.sum(with_g[1][loop_rows] > 0.5)) >= int(np.sum(without_g[1][loop_rows] > 0.5)):
+        return with_g
+    for n in group:
+        trusted[n] = False
+    return without_g
 
 
 def _submap_points(pts: list[Array], poses: Array, idx: range) -> Array:
@@ -469,6 +548,7 @@ def refine_trajectory(
     g = _Graph()
     loops: list[tuple[int, int]] = []
     scores: list[tuple[float, float]] = []
+    trusted: list[bool] = []  # per loop edge: exempt from the robust kernel (a consistent group)
     n_cand = n_rej = n_odo = n_opt = 0
     match_reach = p.match_range + p.loop_max_radius
     for j in range(1, N):
@@ -532,6 +612,7 @@ def refine_trajectory(
             if len(chosen) >= p.loop_candidates:
                 break
         reopt = False
+        group: list[int] = []
         for i in chosen:
             n_cand += 1
             wxy = float(radius[i])
@@ -551,16 +632,20 @@ def refine_trajectory(
             g.add(i, j, zl, _info(p.match_sigma_xy, p.match_sigma_theta), True)
             loops.append((i, j))
             scores.append((m.score, m.second, rev))
+            trusted.append(False)
             dz = between(m.pose, est[j])
             if math.hypot(dz[0], dz[1]) > p.reoptimize_xy or abs(dz[2]) > p.reoptimize_theta:
                 reopt = True
+                if p.group_size > 0:
+                    group += _trust_group(loops, g, trusted, est, j, p)
         if reopt:
-            est[: j + 1], _, _ = _optimize(g, est[: j + 1], p)
+            est[: j + 1], _, _ = _optimize_with_group(g, est[: j + 1], p, trusted, group)
             n_opt += 1
+        group = []
     weights = np.zeros(0)
     chi2 = 0.0
     if N > 1:
-        est, w_all, chi2 = _optimize(g, est, p)
+        est, w_all, chi2 = _optimize(g, est, p, trusted)
         n_opt += 1
         weights = w_all[np.asarray(g.is_loop, bool)]
     refined = _interpolate(P0, kf, init, est)
@@ -570,6 +655,7 @@ def refine_trajectory(
         loops=np.asarray(loops, np.int64).reshape(-1, 2),
         loop_scores=np.asarray(scores, np.float64).reshape(-1, 3),
         loop_weights=weights,
+        loop_trusted=np.asarray(trusted, bool),
         candidates=n_cand,
         rejected=n_rej,
         odometry_matched=n_odo,
