@@ -6,6 +6,9 @@
   time, and the map from the known poses.
 * ``docs/maps/<site>.png`` — ``pfslam map`` of every semi-real site (and Killian's reference-free log
   is left out: it has no reference poses) from its reference poses.
+* ``docs/gridslam/killian_backend.png`` — ``python docs/make_pictures.py --killian-backend`` for this one
+  alone (about 2 minutes): ``pfslam slam grid killian --seed 1 --backend graph``, and ``pfslam map`` of
+  the log from the RBPF's trajectory and from the back end's, side by side with their relation errors.
 """
 
 from __future__ import annotations
@@ -26,9 +29,50 @@ def shrink(src: Path, dst: Path, max_side: int = 1000, colors: int = 64) -> None
     im.quantize(colors=colors).save(dst, optimize=True)
 
 
+def killian_backend(tmp: Path) -> None:
+    """The Killian maps of the RBPF (seed 1) and of the RBPF followed by the graph back end."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from PIL import Image
+
+    from pfslam.cli.main import main as cli
+    from pfslam.datasets import read_relations, read_tum, registry
+    from pfslam.eval import relation_error
+
+    run = tmp / "killian"
+    cli(["slam", "grid", "killian", "--seed", "1", "--backend", "graph", "--out", str(run), "--quiet"])
+    rels = read_relations(registry.dataset_paths("killian", None)["relations"])
+    fig, axes = plt.subplots(1, 2, figsize=(14, 7.5))
+    for ax, name, label in zip(
+        axes, ["trajectory", "trajectory_graph"], ["RBPF alone", "RBPF + graph back end"]
+    ):
+        t, poses = read_tum(run / f"{name}.tum")
+        e = relation_error(t, poses, rels).summary()
+        cli(["map", "killian", "--poses", str(run / f"{name}.tum"), "--out", str(tmp / name), "--quiet"])
+        ax.imshow(Image.open(tmp / name / "map.png").convert("L"), cmap="gray")
+        ax.set_title(
+            f"{label}: {e['trans_mean']:.3f} m mean, max {e['trans_max']:.2f} m, {e['rot_mean_deg']:.2f} deg"
+        )
+        ax.axis("off")
+    fig.suptitle(
+        "MIT Killian Court, seed 1: maps from each trajectory (relation errors of the 658 relations)"
+    )
+    fig.tight_layout()
+    fig.savefig(tmp / "killian_backend.png", dpi=90)
+    plt.close(fig)
+    shrink(tmp / "killian_backend.png", HERE / "gridslam" / "killian_backend.png", max_side=1400, colors=32)
+    print("docs/gridslam/killian_backend.png")
+
+
 def main() -> int:
     from pfslam.cli.main import main as cli
 
+    if "--killian-backend" in sys.argv:
+        with tempfile.TemporaryDirectory() as tmp:
+            killian_backend(Path(tmp))
+        return 0
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "demo"
         cli(["demo", "--out", str(out), "--quiet"])

@@ -11,6 +11,7 @@ from pfslam.sim import scenario
 from pfslam.sim.world import make_office
 from pfslam.slam.graph.refine import (
     RefineParams,
+    _final_optimize,
     _Graph,
     _match,
     _optimize,
@@ -154,7 +155,9 @@ def test_odometry_guess_repairs_a_gross_turn_of_the_initial_trajectory(office_ru
     SLAM update fooled by a look-alike makes: the odometry edge there, matched from the scans' own
     odometry increment (``odometry_guess``, the default), loses the turn, and the result is as good as
     from the odometry itself (ATE RMSE < 0.05 m; measured equal to within 1 mm); matched only from the
-    initial increment (0.15 rad window) the turn stays in the graph."""
+    initial increment (0.15 rad window), and without the graduated final optimization, the turn stays
+    in the graph; with it (``gnc_steps``, the default) the loops take the turn out even then (measured
+    0.018 m)."""
     import dataclasses
 
     from pfslam.geometry import compose
@@ -168,10 +171,13 @@ def test_odometry_guess_repairs_a_gross_turn_of_the_initial_trajectory(office_ru
     with_guess, _ = refine_trajectory(r.scans, bad, params=PARAMS)
     a1 = ate(r.timestamps, with_guess, r.timestamps, r.true_poses).summary()["ate_rmse"]
     assert a1 < 0.05 and abs(a1 - a_ref) < 0.01
-    off = dataclasses.replace(PARAMS, odometry_guess=False)
+    off = dataclasses.replace(PARAMS, odometry_guess=False, gnc_steps=0)
     without, _ = refine_trajectory(r.scans, bad, params=off)
     a2 = ate(r.timestamps, without, r.timestamps, r.true_poses).summary()["ate_rmse"]
     assert a2 > 2 * a1 + 0.02
+    gnc_only, _ = refine_trajectory(r.scans, bad, params=dataclasses.replace(PARAMS, odometry_guess=False))
+    a3 = ate(r.timestamps, gnc_only, r.timestamps, r.true_poses).summary()["ate_rmse"]
+    assert a3 < 0.05
 
 
 def _group_case(olds, *, off_last=(0.0, 0.0, 0.0)):
@@ -221,3 +227,18 @@ def test_consistent_loop_group_is_trusted():
     truth_102 = np.array([102.0, 5.0])
     assert np.hypot(*(free[102, :2] - truth_102)) > 1.9
     assert np.hypot(*(fixed[102, :2] - truth_102)) < 1.0
+
+
+def test_graduated_final_optimization_closes_what_dcs_discounts():
+    """The 2 m loop of the case above, every edge under DCS: the plain final optimization leaves
+    keyframe 102 2.5 m off (every loop gets a weight near 0); with ``gnc_steps`` 3 (kernel widths
+    1000, 100, 10, then 1) the loops pull first, and it ends under 0.5 m from the truth (measured 0.011
+    m) with the three loops into keyframes 40-42 at weight 1 (the two into keyframes 90 and 91, tied to
+    the stretch by the few strong odometry edges that hold its error, end discounted; measured 0)."""
+    loops, g, trusted, est = _group_case([40, 41, 42, 90, 91])
+    plain, w0, _ = _final_optimize(g, est.copy(), RefineParams(gnc_steps=0), trusted)
+    grad, w3, _ = _final_optimize(g, est.copy(), RefineParams(gnc_steps=3), trusted)
+    truth_102 = np.array([102.0, 5.0])
+    loop_rows = np.flatnonzero(g.is_loop)
+    assert np.hypot(*(plain[102, :2] - truth_102)) > 1.9 and w0[loop_rows].max() < 0.1
+    assert np.hypot(*(grad[102, :2] - truth_102)) < 0.5 and np.sum(w3[loop_rows] > 0.5) >= 3

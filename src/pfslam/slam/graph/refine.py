@@ -153,6 +153,15 @@ class RefineParams:
         one lacks.  Off by default (0, 20, 0.25 m, 0.03 rad): on Killian it closed the final loop that
         DCS alone leaves open on some RBPF paths but accepted wrong groups on others, and the outcome
         flips with micrometre changes of the input path (BENCHMARKS.md, grid SLAM, session 11).
+    gnc_steps : int
+        Graduated final optimization (graduated non-convexity; 0: off, 3 by default): before the last
+        optimization, optimize with the robust kernel ``robust_scale * 10**k`` for ``k = gnc_steps ..
+        1``, each from the one before.  Loop edges that the sequential pass discounted to a weight
+        near 0 -- a loop the estimate reached metres off, every match of it disagreeing with a chain of
+        matched odometry edges -- can then still pull the estimate where many of them agree, and the
+        wrong ones are discounted again as the kernel narrows.  On Killian from the RBPF's paths it
+        met the relation bars on 6 of 7 seeds, against 3 of 6 without (BENCHMARKS.md, grid SLAM,
+        session 11).
     iterations : int
         Gauss-Newton iterations of each optimization.
     """
@@ -202,6 +211,7 @@ class RefineParams:
     group_window: int = 20
     group_xy: float = 0.25
     group_theta: float = 0.03
+    gnc_steps: int = 3
     iterations: int = 20
 
     def __post_init__(self) -> None:
@@ -374,7 +384,9 @@ class _Graph:
         )
 
 
-def _optimize(g: _Graph, poses: Array, p: RefineParams, trusted: list[bool]) -> tuple[Array, Array, float]:
+def _optimize(
+    g: _Graph, poses: Array, p: RefineParams, trusted: list[bool], scale: float | None = None
+) -> tuple[Array, Array, float]:
     pg = g.pose_graph(poses)
     robust = None if p.robust == "none" else p.robust
     mask = np.asarray(g.is_loop, bool).copy()
@@ -383,13 +395,24 @@ def _optimize(g: _Graph, poses: Array, p: RefineParams, trusted: list[bool]) -> 
         pg,
         method="gn",
         robust=robust,
-        robust_scale=p.robust_scale,
+        robust_scale=p.robust_scale if scale is None else scale,
         robust_edges=mask,
         max_iterations=p.iterations,
         tol=1e-6,
         fixed="first",
     )
     return res.poses, res.weights, res.chi2
+
+
+def _final_optimize(
+    g: _Graph, poses: Array, p: RefineParams, trusted: list[bool]
+) -> tuple[Array, Array, float]:
+    """The last optimization: with ``gnc_steps`` the robust kernel is first widened to ``robust_scale *
+    10**gnc_steps`` and narrowed a decade at a time, each solve starting from the one before."""
+    est = poses
+    for k in range(p.gnc_steps, 0, -1):
+        est, _, _ = _optimize(g, est, p, trusted, p.robust_scale * 10.0**k)
+    return _optimize(g, est, p, trusted)
 
 
 def _trust_group(
@@ -645,7 +668,7 @@ def refine_trajectory(
     weights = np.zeros(0)
     chi2 = 0.0
     if N > 1:
-        est, w_all, chi2 = _optimize(g, est, p, trusted)
+        est, w_all, chi2 = _final_optimize(g, est, p, trusted)
         n_opt += 1
         weights = w_all[np.asarray(g.is_loop, bool)]
     refined = _interpolate(P0, kf, init, est)
