@@ -166,10 +166,9 @@ def test_gauge_fixed_pose_and_invariance(rng):
     assert r5.chi2 == pytest.approx(r0.chi2, rel=1e-8)
 
 
-def test_robust_kernels_reject_wrong_loops(rng):
-    """Five wrong loop closures among 60 correct (noise-free) ones: without a kernel the solution is
-    off by metres; with DCS it is the truth to 1e-3 m and the wrong edges get weight < 1e-2.  Cauchy
-    (whose weights never vanish) only shrinks the error, below 0.2 m."""
+def _graph_with_wrong_loops(rng):
+    """A random graph (100 poses, 60 exact loops), the same graph with its last 5 loops made wrong and
+    started from the odometry, and the indices of those 5 edges."""
     g = _random_graph(rng, V=100, n_loops=60)
     bad = np.arange(g.n_edges - 5, g.n_edges)
     Z = g.measurements.copy()
@@ -181,6 +180,14 @@ def test_robust_kernels_reject_wrong_loops(rng):
         measurements=Z,
         information=g.information,
     )
+    return g, gb, bad
+
+
+def test_robust_kernels_reject_wrong_loops(rng):
+    """Five wrong loop closures among 60 correct (noise-free) ones: without a kernel the solution is
+    off by metres; with DCS it is the truth to 1e-3 m and the wrong edges get weight < 1e-2.  Cauchy
+    (whose weights never vanish) only shrinks the error, below 0.2 m."""
+    g, gb, bad = _graph_with_wrong_loops(rng)
     plain = optimize(gb, max_iterations=50)
     assert np.abs(plain.poses[:, :2] - g.poses[:, :2]).max() > 0.5
     r = optimize(gb, robust="dcs", max_iterations=100)
@@ -196,17 +203,7 @@ def test_robust_mask_exempts_the_edges_it_leaves_out(rng):
     """``robust_edges`` as a mask: an all-False mask is the plain solution to 1e-9; the wrong loops of
     the test above exempted from DCS (and the right ones kept under it) pull the solution off by metres
     again, with weight 1 on the exempted edges; a mask of the wrong shape or type is refused."""
-    g = _random_graph(rng, V=100, n_loops=60)
-    bad = np.arange(g.n_edges - 5, g.n_edges)
-    Z = g.measurements.copy()
-    Z[bad] = np.column_stack([rng.uniform(-5, 5, (5, 2)), rng.uniform(-np.pi, np.pi, 5)])
-    gb = PoseGraph(
-        pose_ids=g.pose_ids,
-        poses=g.odometry_initial_guess().poses,
-        edges=g.edges,
-        measurements=Z,
-        information=g.information,
-    )
+    g, gb, bad = _graph_with_wrong_loops(rng)
     plain = optimize(gb, max_iterations=50)
     none = optimize(gb, robust="dcs", robust_edges=np.zeros(g.n_edges, bool), max_iterations=50)
     np.testing.assert_allclose(none.poses, plain.poses, atol=1e-9)
