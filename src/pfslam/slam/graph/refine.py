@@ -47,7 +47,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pfslam.datasets.g2o import PoseGraph
-from pfslam.geometry import between, compose, inverse, transform_points
+from pfslam.geometry import between, compose, inverse, transform_points, wrap_angle
 from pfslam.types import LaserScan
 
 from .correlative import build_lookup_table, correlative_match
@@ -160,7 +160,7 @@ class RefineParams:
         near 0 -- a loop the estimate reached metres off, every match of it disagreeing with a chain of
         matched odometry edges -- can then still pull the estimate where many of them agree, and the
         wrong ones are discounted again as the kernel narrows.  On Killian from the RBPF's paths it
-        met the relation bars on 6 of 7 seeds, against 3 of 6 without (BENCHMARKS.md, grid SLAM,
+        met the relation bars on 7 of 10 seeds, against 3 of 6 without (BENCHMARKS.md, grid SLAM,
         session 11).
     iterations : int
         Gauss-Newton iterations of each optimization.
@@ -433,7 +433,7 @@ def _trust_group(
         [compose(compose(est[loops[n][0]], g.z[loop_idx[n]]), inverse(est[loops[n][1]])) for n in recent]
     )
     d = corr - corr[-1]
-    d[:, 2] = np.arctan2(np.sin(d[:, 2]), np.cos(d[:, 2]))
+    d[:, 2] = wrap_angle(d[:, 2])
     agree = (np.hypot(d[:, 0], d[:, 1]) <= p.group_xy) & (np.abs(d[:, 2]) <= p.group_theta)
     if int(agree.sum()) < p.group_size:
         return []
@@ -664,7 +664,6 @@ def refine_trajectory(
         if reopt:
             est[: j + 1], _, _ = _optimize_with_group(g, est[: j + 1], p, trusted, group)
             n_opt += 1
-        group = []
     weights = np.zeros(0)
     chi2 = 0.0
     if N > 1:
